@@ -41,6 +41,8 @@ from sim.scene import Frame, Scene, SceneConfig
 OCCLUDER_GEOM = "occluder_geom"
 PARKED = np.array([0.0, 0.0, -5.0])
 JITTERED_MATERIALS = ("mat_young", "mat_mature", "mat_bud")
+# Narrower shoots are not labelled: a few leaf pixels no annotator can tell apart as one bud, three leaves.
+MIN_BOX_SIDE_PX = 12.0
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,7 @@ class RenderConfig:
     resolution: str = "640x480"
     images_per_tree: int = 25
     n_shoots: tuple[int, int] = (8, 14)
-    distance_m: tuple[float, float] = (0.3, 2.0)  # camera to the aimed shoot, drawn log-uniform
+    distance_m: tuple[float, float] = (0.3, 1.2)  # camera to the aimed shoot, log-uniform: the wrist camera's range
     camera_height_m: tuple[float, float] = (1.5, 2.5)
     azimuth_deg: float = 75.0  # camera azimuth about the tree axis: facing +- this
     roll_deg: float = 20.0
@@ -71,7 +73,7 @@ class RenderConfig:
     fog_visibility_m: tuple[float, float] = (4.0, 25.0)  # meteorological visibility, beta = 3.912 / V
     occluder_probability: float = 0.35
     branch_occluder_fraction: float = 0.4
-    min_box_side_px: float = 4.0
+    min_box_side_px: float = MIN_BOX_SIDE_PX
 
     def __post_init__(self) -> None:
         """Check every range, naming the field."""
@@ -250,7 +252,7 @@ def add_fog(rgb: np.ndarray, depth_m: np.ndarray, visibility_m: float, airlight:
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
-def labelled_shoots(frame: Frame, min_box_side_px: float = 4.0) -> list[int]:
+def labelled_shoots(frame: Frame, min_box_side_px: float = MIN_BOX_SIDE_PX) -> list[int]:
     """Indices of the shoots a frame labels: a box of min_box_side_px or more and a keypoint with v > 0."""
     truth = frame.truth
     out = []
@@ -263,7 +265,7 @@ def labelled_shoots(frame: Frame, min_box_side_px: float = 4.0) -> list[int]:
     return out
 
 
-def frame_instances(frame: Frame, min_box_side_px: float = 4.0) -> tuple:
+def frame_instances(frame: Frame, min_box_side_px: float = MIN_BOX_SIDE_PX) -> tuple:
     """One perception.data Instance per labelled shoot (labelled_shoots order); area_px = its rendered pixels."""
     from perception.data.sample import Instance
 

@@ -37,7 +37,8 @@ def test_views_have_labels_and_variety(views) -> None:
     assert sum(len(v.sample.instances) for v in views) >= 6
     assert {v.params["occluder"] for v in views} - {"none"}
     for v in views:
-        assert 0.3 - 1e-9 <= v.params["distance_m"] <= 2.0 + 1e-9
+        # log-uniform in distance_m (0.3, 1.2); the lower end is raised when the height gap needs it
+        assert 0.3 - 1e-9 <= v.params["distance_m"] <= 1.35
         assert 1.5 <= v.params["camera_pos_m"][2] <= 2.5
         assert v.sample.image.shape == (480, 640, 3)
 
