@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -42,7 +43,7 @@ from sim.errors import ConfigError
 from sim.keypoints import NUM_KEYPOINTS
 from sim.recording import Recording
 
-DETECTORS: tuple[str, ...] = ("oracle",)  # names `make_detector` builds; ECS-Tea joins here
+DETECTORS: tuple[str, ...] = ("oracle", "ecs-tea")  # names `make_detector` builds
 MATCH_GATE_PX = 20.0  # farthest mean keypoint distance at which a detection is taken for a ground-truth shoot
 
 
@@ -132,10 +133,18 @@ def check_threshold(name: str, value: Any) -> float:
 
 
 def make_detector(name: str = "oracle", *, pixel_noise_px: float = 1.0, miss_rate: float = 0.0,
-                  seed: int = 0) -> Detector:
-    """A detector by name (``DETECTORS``): ``oracle`` = ground truth + Gaussian pixel noise and misses."""
+                  seed: int = 0, weights: str | Path | None = None) -> Detector:
+    """A detector by name (``DETECTORS``): ``oracle`` = ground truth + Gaussian pixel noise and misses;
+    ``ecs-tea`` = the trained model of ``weights`` (default: the shipped assets/weights/ecs-tea.pt)."""
     if name == "oracle":
         return OracleDetector(OracleConfig(pixel_noise_px=pixel_noise_px, miss_rate=miss_rate, seed=seed))
+    if name == "ecs-tea":
+        from perception.ecs_tea_detector import DEFAULT_WEIGHTS, EcsTeaDetector
+
+        path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+        if not path.is_file():
+            raise LocalizeError("weights", str(path), "no such file: ECS-Tea needs trained weights")
+        return EcsTeaDetector(path)
     raise LocalizeError("detector", name, f"unknown detector; choose from {' '.join(DETECTORS)}")
 
 

@@ -143,7 +143,9 @@ def test_configs_and_choices_fail_naming_the_field():
     with pytest.raises(LocalizeError, match="depth_range_m"):
         LocalizeConfig(depth_range_m=(0.6, 0.3))
     with pytest.raises(LocalizeError, match="detector"):
-        make_detector("ecs-tea")
+        make_detector("yolo")
+    with pytest.raises(LocalizeError, match="weights"):
+        make_detector("ecs-tea", weights="no/such/ecs-tea.pt")
     assert set(RULES) >= {"adaptive", "rs-temporal"}
     assert recording_detector_seed(0, 1) != recording_detector_seed(0, 2)
 
