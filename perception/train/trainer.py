@@ -150,8 +150,10 @@ def _plot(csv_path: Path, png_path: Path) -> None:
     ep = [int(r["epoch"]) for r in rows]
     keys = [f"train/{n}" for n in LOSS_NAMES] + list(METRIC_KEYS)
     fig, axes = plt.subplots(2, 7, figsize=(21, 6))
+    validated = [float(r["fitness"]) >= 0 for r in rows]  # fitness -1 marks an epoch without validation
     for ax, key in zip(axes.ravel(), keys + ["fitness"]):
-        ax.plot(ep, [float(r[key]) for r in rows], marker=".")
+        xy = [(e, float(r[key])) for e, r, v in zip(ep, rows, validated) if v or key.startswith("train/")]
+        ax.plot([x for x, _ in xy], [y for _, y in xy], marker=".")
         ax.set_title(key, fontsize=9)
     for ax in axes.ravel()[len(keys) + 1:]:
         ax.axis("off")
