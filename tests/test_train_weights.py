@@ -15,10 +15,11 @@ torch.set_num_threads(1)
 WEIGHTS = Path(__file__).resolve().parent.parent / "assets" / "weights"
 ECS, BASE = WEIGHTS / "ecs-tea.pt", WEIGHTS / "yolo11n-pose.pt"
 # The issue asks for mAP@0.5(K) >= 0.85 on a freshly rendered set. The shipped weights come from a
-# 36-epoch CPU recipe (docs/model-card.md) and reach about 0.51 on runs/ds_test, so that check is an
-# expected failure until weights from a longer (GPU) run ship; the floor below guards against regressions.
+# 60-epoch CPU recipe (docs/model-card.md) and reach 0.685 on the 150-image test set (0.675 / 0.664 for
+# ECS-Tea / baseline on the 16 images rendered here), so that check is an expected failure until weights
+# from a longer (GPU) run ship; the floor below guards against regressions.
 REQUIRED_MAP50_K = 0.85
-FLOOR_MAP50_K = 0.2
+FLOOR_MAP50_K = 0.5
 
 
 @pytest.fixture(scope="module")
@@ -86,10 +87,10 @@ def test_shipped_weights_beat_the_floor_on_fresh_renders(fresh_reports: dict) ->
     ecs = fresh_reports["ecs-tea"]
     assert ecs["labels"] >= 40
     assert ecs["mAP50(K)"] >= FLOOR_MAP50_K, ecs
-    assert fresh_reports["yolo11n-pose"]["mAP50(K)"] >= FLOOR_MAP50_K / 2
+    assert fresh_reports["yolo11n-pose"]["mAP50(K)"] >= FLOOR_MAP50_K
 
 
-@pytest.mark.xfail(reason="shipped CPU-recipe weights reach mAP@0.5(K) ~0.51 (docs/model-card.md), not 0.85",
+@pytest.mark.xfail(reason="shipped CPU-recipe weights reach mAP@0.5(K) ~0.69 (docs/model-card.md), not 0.85",
                    strict=False)
 def test_shipped_ecs_tea_reaches_the_issue_target(fresh_reports: dict) -> None:
     assert fresh_reports["ecs-tea"]["mAP50(K)"] >= REQUIRED_MAP50_K, fresh_reports["ecs-tea"]["mAP50(K)"]
