@@ -1,6 +1,6 @@
 """Wall time of the default `teasim episode`, split into physics, rendering, perception, fusion and IK.
 
-    .venv/bin/python bench/bench_episode.py [--seed S] [--targets K] [--rrd]
+    .venv/bin/python bench/bench_episode.py [--seed S] [--targets K] [--detector ecs-tea|oracle] [--rrd]
 
 Prints the split as seconds and shares of the wall time, and the episode's headline metrics.
 """
@@ -26,9 +26,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--targets", type=int, default=10)
+    ap.add_argument("--detector", default="ecs-tea", help="ecs-tea (the default episode's) or oracle")
     ap.add_argument("--rrd", action="store_true", help="also write episode.rrd (adds a 'recording' share)")
     args = ap.parse_args()
-    cfg = EpisodeConfig(scene=SceneConfig().with_seed(args.seed), targets=args.targets)
+    cfg = EpisodeConfig(scene=SceneConfig().with_seed(args.seed), targets=args.targets, detector=args.detector)
     recorder = None
     if args.rrd:
         from harvest.recorder import EpisodeRecorder

@@ -10,10 +10,10 @@ from sim.errors import ConfigError
 __all__ = ["DETECTORS", "ECS_TEA_IS_DEFAULT", "ECS_TEA_WEIGHTS", "build_detector", "ecs_tea_available",
            "resolve_detector"]
 
-# The shipped ECS-Tea weights become the default detector once they reach the target accuracy
-# (mAP@0.5(K) >= 0.90 on a fresh test set, docs/model-card.md). The CPU-trained weights shipped now
-# reach 0.51, so the oracle (ground truth + 1 px noise) is the best available detector.
-ECS_TEA_IS_DEFAULT = False
+# Episodes run on what a robot would see: the shipped ECS-Tea weights (docs/model-card.md; CPU-trained,
+# mAP@0.5(K) 0.685 on the fresh test set, below the 0.90 target). `--detector oracle` (ground truth +
+# 1 px noise) isolates fusion and control from perception.
+ECS_TEA_IS_DEFAULT = True
 
 
 def ecs_tea_available() -> bool:

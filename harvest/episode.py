@@ -65,7 +65,7 @@ class EpisodeConfig:
     """Everything that defines one episode (scene, detector, localization, motion and scoring)."""
 
     scene: SceneConfig = field(default_factory=SceneConfig)
-    detector: str = "oracle"
+    detector: str = "ecs-tea"  # the shipped weights; "oracle" = ground truth + pixel noise
     oracle_pixel_noise_px: float = 1.0
     oracle_miss_rate: float = 0.0
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)

@@ -49,3 +49,12 @@ def test_help_explains_every_flag_with_units(capsys):
                  "--targets", "--out"):
         assert flag in text
     assert "m/s" in text and "metres" in text and "90 Hz" in text
+
+
+def test_episodes_default_to_the_shipped_ecs_tea_weights():
+    from harvest.detectors import ECS_TEA_WEIGHTS, build_detector, resolve_detector
+    from perception.ecs_tea_detector import EcsTeaDetector
+
+    assert ECS_TEA_WEIGHTS.is_file()
+    assert resolve_detector(None) == "ecs-tea" and resolve_detector("oracle") == "oracle"
+    assert isinstance(build_detector(resolve_detector(None), seed=0), EcsTeaDetector)

@@ -99,3 +99,15 @@ def test_annotation_context_names_the_keypoints(runs):
               if c.entity_path == "/world/camera" and c.is_static]
     text = str([c.to_record_batch() for c in chunks])
     assert "pick_point" in text and "bud_tip" in text
+
+
+@pytest.mark.slow
+def test_default_detector_episode_runs_on_the_shipped_weights(tmp_path):
+    """Without --detector the episode runs ECS-Tea on the images; its targets are scored against ground truth."""
+    args = ["episode", "--config", str(CI), "--seed", "0", "--wind-speed", "1.0", "--targets", "2", "--frames", "4"]
+    assert main(args + ["--out", str(tmp_path), "--no-rrd"]) == 0
+    r = load(tmp_path)
+    assert r["config"]["detector"] == "ecs-tea"
+    assert r["targets"] and r["metrics"]["detection_rate"] > 0
+    for t in r["targets"]:
+        assert t["shoot_id"] is None or np.isfinite(np.array(t["keypoints_gt_world_m"], float)).all()

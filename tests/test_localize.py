@@ -87,6 +87,25 @@ def test_adaptive_n10_pick_pck10_at_least_0_9(observations):
 
 
 @pytest.mark.slow
+def test_ecs_tea_localizes_from_the_image_alone(recordings):
+    """The shipped ECS-Tea weights on the same windows: measured 0.59 of pick points detected, PCK@10 0.17
+    (the oracle: 1.0 and 0.93); the model's keypoint accuracy is what limits it (docs/model-card.md)."""
+    detector = make_detector("ecs-tea")
+    found, errors = [], []
+    for rec in recordings:
+        cam = CameraModel.from_json(rec.camera)
+        obs = observe_window(rec, N - 1, N, detector, depth_range_m=WORKING_RANGE_M)
+        result = evaluate(obs, estimate_world(obs, estimate_depth(obs, "adaptive", 0.01, cam), cam))
+        scored = result.has_truth[:, PICK_INDEX]
+        found.append(np.isfinite(obs.keypoints0_px[scored, PICK_INDEX, 0]))
+        errors.append(result.errors_mm[scored, PICK_INDEX])
+    found, errors = np.concatenate(found), np.concatenate(errors)
+    print(f"ECS-Tea: {found.mean():.2f} of {found.size} pick points detected, PCK@10 {pck(errors, 10.0):.3f}")
+    assert found.size >= 20 and found.mean() >= 0.4
+    assert pck(errors, 10.0) >= 0.08
+
+
+@pytest.mark.slow
 def test_localize_window_matches_the_observation_path_and_the_window_mean(recordings):
     rec = recordings[0]
     cfg = LocalizeConfig(frames=N, rule="median", depth_range_m=WORKING_RANGE_M)

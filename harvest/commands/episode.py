@@ -15,8 +15,8 @@ FLAGS_HELP = {
     "config": "scene TOML file (default: the built-in scene; assets/scenes/ci.toml is the small CI scene)",
     "seed": "seed of tree, wind, lighting, sensor noise and detector noise (default 0)",
     "wind_speed": "mean wind speed in m/s (default: the scene's, 2.0 for the built-in scene)",
-    "detector": "oracle (ground truth + 1 px noise) or ecs-tea (needs assets/weights/ecs-tea.pt); "
-                "default: oracle until the shipped ECS-Tea weights reach mAP@0.5(K) 0.90 (docs/model-card.md)",
+    "detector": "ecs-tea (the shipped assets/weights/ecs-tea.pt, docs/model-card.md; the default) or oracle "
+                "(ground truth + 1 px noise: perception out of the loop)",
     "frames": "N, frames captured per target at the camera rate (90 Hz by default) and fused (default 10)",
     "threshold_m": "T, the adaptive fusion threshold on the depth std in metres (default 0.01)",
     "fusion": "depth fusion rule (default adaptive)",
