@@ -7,24 +7,20 @@ from perception.ecs_tea_detector import DEFAULT_WEIGHTS as ECS_TEA_WEIGHTS
 from perception.localize import DETECTORS, make_detector
 from sim.errors import ConfigError
 
-__all__ = ["DETECTORS", "ECS_TEA_IS_DEFAULT", "ECS_TEA_WEIGHTS", "build_detector", "ecs_tea_available",
-           "resolve_detector"]
-
-# Episodes run on what a robot would see: the shipped ECS-Tea weights (docs/model-card.md; CPU-trained,
-# mAP@0.5(K) 0.685 on the fresh test set, below the 0.90 target). `--detector oracle` (ground truth +
-# 1 px noise) isolates fusion and control from perception.
-ECS_TEA_IS_DEFAULT = True
-
 
 def ecs_tea_available() -> bool:
     """The shipped ECS-Tea weights are present."""
     return ECS_TEA_WEIGHTS.is_file()
 
 
+# Episodes run on what a robot would see: the shipped ECS-Tea weights (docs/model-card.md; CPU-trained,
+# mAP@0.5(K) 0.685 on the fresh test set, below the 0.90 target). `--detector oracle` (ground truth +
+# 1 px noise) isolates fusion and control from perception.
 def resolve_detector(name: str | None) -> str:
-    """The detector name to use: None -> the default; an unavailable or unknown name -> ConfigError."""
+    """The detector name to use: None -> ECS-Tea (the oracle if its weights are missing); an unavailable or
+    unknown name -> ConfigError."""
     if name is None:
-        return "ecs-tea" if ECS_TEA_IS_DEFAULT and ecs_tea_available() else "oracle"
+        return "ecs-tea" if ecs_tea_available() else "oracle"
     if name not in DETECTORS:
         raise ConfigError("--detector", name, f"unknown detector; choose one of {', '.join(DETECTORS)}")
     if name == "ecs-tea" and not ecs_tea_available():
