@@ -41,6 +41,7 @@ from perception.deproject import Intrinsics
 from perception.metrics3d import keypoint_errors_mm
 from sim import validate as V
 from sim.arm import CAMERA_SITE
+from sim.config_dict import config_from_dict
 from sim.keypoints import PICK_INDEX
 from sim.scene import Frame, Scene, SceneConfig
 
@@ -98,7 +99,13 @@ class EpisodeConfig:
             raise V.ConfigError("survey_points_m", self.survey_points_m, "needs at least one aim point")
 
     def to_dict(self) -> dict:
+        """Plain nested dict (JSON friendly): the report's `config`, replayed by from_dict."""
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "EpisodeConfig":
+        """The inverse of to_dict (also after JSON); unknown keys are errors that name their dotted path."""
+        return config_from_dict(cls, data)
 
 
 @dataclass
@@ -161,7 +168,9 @@ class TimedRecorder:
 class Episode:
     """Runs the state machine on one scene."""
 
-    def __init__(self, config: EpisodeConfig, recorder=None, progress: Callable[[str, dict], None] | None = None):
+    def __init__(self, config: EpisodeConfig, recorder=None, progress: Callable[[str, dict], None] | None = None,
+                 scene: Scene | None = None):
+        """`scene`: reuse a built scene of the same SceneConfig (it is reset first), else build one."""
         self.config = config
         self.timer = StageTimer()
         self.recorder = NullRecorder() if recorder is None else TimedRecorder(recorder, self.timer)
@@ -169,7 +178,13 @@ class Episode:
         cfg = config
         self.detector_name = resolve_detector(cfg.detector)
         with self.timer.stage("physics"):
-            self.scene = Scene(cfg.scene)
+            if scene is None:
+                self.scene = Scene(cfg.scene)
+            elif scene.config != cfg.scene:
+                raise V.ConfigError("scene", "a built scene", "was built from another SceneConfig than this episode's")
+            else:
+                self.scene = scene
+                scene.reset()
         sc = self.scene
         self.base = np.asarray(cfg.scene.arm.base_pos_m, float)
         with self.timer.stage("ik"):
@@ -260,20 +275,25 @@ class Episode:
                 found.append((det, kw))
         cands = merge_candidates(found)
         # Scope (scoring only): shoots whose true pick point some survey view saw and the arm can reach.
+        # Its IK restarts draw from a stream of their own, so scoring never changes the arm's later motions.
+        score_rng = np.random.default_rng(np.random.SeedSequence([cfg.ik.seed, 0x5C0E]))
         seen = np.zeros(len(self.scene.shoot_ids), bool)
         for f in frames:
             seen |= f.truth.visibility[:, PICK_INDEX] > 0
         self.in_scope = []
         for i in np.flatnonzero(seen):
             kp = frames[0].truth.keypoints_world[i]
-            if self._plan(kp[PICK_INDEX], kp[PICK_INDEX - 1] - kp[PICK_INDEX], with_obstacles=False) is not None:
+            if self._plan(kp[PICK_INDEX], kp[PICK_INDEX - 1] - kp[PICK_INDEX], with_obstacles=False,
+                          rng=score_rng) is not None:
                 self.in_scope.append(int(self.scene.shoot_ids[i]))
         self.survey_hits = {c.shoot_id_hint if c.shoot_id_hint is not None else
                             self._gt_index(None, c.pick_world) for c in cands}
         return cands
 
-    def _plan(self, pick: np.ndarray, stem: np.ndarray | None, with_obstacles: bool = True):
-        """IK for observation, pre-cut and cut poses of a pick point, or None if any is unreachable."""
+    def _plan(self, pick: np.ndarray, stem: np.ndarray | None, with_obstacles: bool = True,
+              rng: np.random.Generator | None = None):
+        """IK for observation, pre-cut and cut poses of a pick point, or None if any is unreachable
+        (restarts draw from `rng`, default the arm IK's own stream)."""
         cfg = self.config
         axis = approach_axis(pick, self.base, stem)
         # Tool y along the stem, pointing down it: the same wrist roll as the upright camera views.
@@ -281,13 +301,13 @@ class Episode:
         with self.timer.stage("ik"):
             self.ik.set_obstacles(self.obstacles_near(pick) if with_obstacles else [])
             obs = self.ik.solve(pick - cfg.standoff_m * axis, axis, q0=self.controller.q_cmd, site=CAMERA_SITE,
-                                up=np.array([0.0, 0.0, 1.0]))
+                                up=np.array([0.0, 0.0, 1.0]), rng=rng)
             if not obs.converged:
                 return None
-            pre = self.ik.solve(pick - cfg.precut_offset_m * axis, axis, q0=obs.q, up=up)
+            pre = self.ik.solve(pick - cfg.precut_offset_m * axis, axis, q0=obs.q, up=up, rng=rng)
             if not pre.converged:
                 return None
-            cut = self.ik.solve(pick, axis, q0=pre.q, up=up)
+            cut = self.ik.solve(pick, axis, q0=pre.q, up=up, rng=rng)
         if not cut.converged:
             return None
         return {"axis": axis, "up": up, "q_obs": obs.q, "q_pre": pre.q, "q_cut": cut.q}
@@ -414,10 +434,11 @@ class Episode:
                              self.timer.split())
 
 
-def run_episode(config: EpisodeConfig, recorder=None, progress=None) -> EpisodeResult:
-    """Build the scene and run one episode."""
-    ep = Episode(config, recorder, progress)
+def run_episode(config: EpisodeConfig, recorder=None, progress=None, scene: Scene | None = None) -> EpisodeResult:
+    """Run one episode on a new scene (closed afterwards) or on `scene` (reset first, left open)."""
+    ep = Episode(config, recorder, progress, scene)
     try:
         return ep.run()
     finally:
-        ep.scene.close()
+        if scene is None:
+            ep.scene.close()

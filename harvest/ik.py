@@ -237,10 +237,13 @@ class ArmIK:
         return self.configuration.q.copy()
 
     def solve(self, p_goal: np.ndarray, axis_goal: np.ndarray, q0: np.ndarray | None = None,
-              site: str = CUTTER_SITE, up: np.ndarray | None = None) -> IKResult:
+              site: str = CUTTER_SITE, up: np.ndarray | None = None,
+              rng: np.random.Generator | None = None) -> IKResult:
         """Put `site` at p_goal (world, m) with its pointing axis along axis_goal and, if given, its up axis
-        towards `up`; an unreachable goal comes back with converged=False (never raised)."""
+        towards `up`; an unreachable goal comes back with converged=False (never raised). Restarts draw
+        from `rng` (default: the solver's own stream, `self.rng`)."""
         cfg = self.config
+        rng = self.rng if rng is None else rng
         p_goal = np.asarray(p_goal, float)
         axis_goal = np.asarray(axis_goal, float)
         if not (np.isfinite(p_goal).all() and np.isfinite(axis_goal).all() and np.linalg.norm(axis_goal) > 0):
@@ -271,7 +274,7 @@ class ArmIK:
                     break
                 restarts += 1
                 base = self.nominal_q if restarts % 2 else start
-                q = base + self.rng.normal(0.0, cfg.restart_sigma_rad, base.shape)
+                q = base + rng.normal(0.0, cfg.restart_sigma_rad, base.shape)
                 lo, hi = self.model.jnt_range[:, 0], self.model.jnt_range[:, 1]
                 self.configuration.update(np.clip(q, lo + 1e-3, hi - 1e-3))
         _, q_best, pe, ae = best

@@ -27,6 +27,7 @@ from sim.arm import ARM_CONAFFINITY, CAMERA_NAME, CUTTER_SITE, ArmConfig, JOINT_
 from sim.camera import CameraConfig, CameraIntrinsics, camera_pose, configure_mujoco_camera, project
 from sim.depth_noise import D435DepthNoise
 from sim.errors import ConfigError
+from sim.config_dict import config_from_dict
 from sim.ground_truth import shoot_boxes, union_with_keypoints, visibility
 from sim.tree import TreeConfig, frame_from_z, generate_layout
 from sim.tree_builder import TREE_CONAFFINITY, TREE_CONTYPE, TreeHandles, add_tree, finalize_tree
@@ -63,27 +64,8 @@ class SceneConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "SceneConfig":
-        """Build from a nested dict; unknown keys are errors that name the key."""
-        sections = {"tree": TreeConfig, "wind": WindConfig, "camera": CameraConfig, "arm": ArmConfig,
-                    "lighting": LightingConfig}
-        known = {f.name for f in dataclasses.fields(cls)}
-        kwargs = {}
-        for key, value in data.items():
-            if key not in known:
-                raise ConfigError(key, value, f"unknown scene setting (known: {sorted(known)})")
-            if key in sections:
-                if not isinstance(value, dict):
-                    raise ConfigError(key, value, "must be a table of settings")
-                sub = sections[key]
-                sub_known = {f.name for f in dataclasses.fields(sub)}
-                for k in value:
-                    if k not in sub_known:
-                        raise ConfigError(f"{key}.{k}", value[k], f"unknown setting (known: {sorted(sub_known)})")
-                conv = {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
-                kwargs[key] = sub(**conv)
-            else:
-                kwargs[key] = value
-        return cls(**kwargs)
+        """Build from a nested dict (the inverse of to_dict); unknown keys are errors that name the key."""
+        return config_from_dict(cls, data)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "SceneConfig":
@@ -235,12 +217,19 @@ class Scene:
         self.cutter_site = name2id(mujoco.mjtObj.mjOBJ_SITE, CUTTER_SITE)
         self.removed = np.zeros(len(self.shoot_ids), dtype=bool)
         self.drag_active = np.ones(len(drag), dtype=bool)
+        # As built: what remove_shoot changes and reset restores.
+        self._geom_built = (m.geom_group.copy(), m.geom_contype.copy(), m.geom_conaffinity.copy())
 
     # ---------------------------------------------------------------- state
     def reset(self, seed: int | None = None) -> None:
-        """Back to the built pose with the arm at its survey pose; re-seed wind phases and sensor noise."""
+        """Back to the built state: every cut shoot restored (geometry, collisions, drag, labels), the arm at
+        its survey pose; re-seed wind phases and sensor noise."""
         cfg = self.config
         self.episode_seed = V.non_negative_int("seed", cfg.seed if seed is None else seed)
+        m = self.model
+        m.geom_group[:], m.geom_contype[:], m.geom_conaffinity[:] = self._geom_built
+        self.removed[:] = False
+        self.drag_active[:] = True
         mujoco.mj_resetData(self.model, self.data)
         self.set_arm_q(np.array(cfg.arm.survey_q_rad))
         self.wind = WindField(cfg.wind, seed=self.episode_seed)

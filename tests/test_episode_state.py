@@ -1,0 +1,112 @@
+"""EpisodeConfig round trips, scene reset between episodes, and scoring that leaves the arm's random stream alone."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from harvest.episode import EpisodeConfig, run_episode
+from harvest.localization import LocalizationConfig
+from harvest.report import build_report
+from sim.errors import ConfigError
+from sim.scene import Scene, SceneConfig
+
+
+def _odd_config() -> EpisodeConfig:
+    """A config whose every section differs from the defaults, with nested tuples."""
+    scene = SceneConfig.from_toml("assets/scenes/ci.toml").with_seed(7)
+    scene = dataclasses.replace(scene, wind=dataclasses.replace(scene.wind, mean_speed_mps=4.5))
+    return EpisodeConfig(scene=scene, detector="oracle", targets=3, localization=LocalizationConfig(frames=4, rule="median"),
+                      survey_points_m=((0.6, 0.1, 1.5), (0.7, -0.1, 1.8)), time_budget_s=33.5)
+
+
+def test_episode_config_round_trips_through_json():
+    cfg = _odd_config()
+    assert EpisodeConfig.from_dict(cfg.to_dict()) == cfg
+    assert EpisodeConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert EpisodeConfig.from_dict({}) == EpisodeConfig()
+
+
+@pytest.mark.parametrize("data, field", [
+    ({"scene": {"wind": {"speed": 3}}}, "scene.wind.speed"),
+    ({"localization": {"tracker": {"bogus": 1}}}, "localization.tracker.bogus"),
+    ({"targets": 0}, "targets"),
+    ({"scene": 3}, "scene"),
+])
+def test_episode_config_from_dict_names_the_bad_key(data, field):
+    with pytest.raises(ConfigError) as exc:
+        EpisodeConfig.from_dict(data)
+    assert field in str(exc.value)
+
+
+def _ci_config(seed: int = 0) -> EpisodeConfig:
+    scene = SceneConfig.from_toml("assets/scenes/ci.toml").with_seed(seed)
+    return EpisodeConfig(scene=scene, detector="oracle", targets=2)
+
+
+def _comparable(report: dict) -> dict:
+    report = dict(report)
+    report.pop("timing")
+    return report
+
+
+@pytest.mark.slow
+def test_two_episodes_on_one_scene_equal_two_fresh_scenes():
+    cfg = _ci_config()
+    fresh = _comparable(build_report(run_episode(cfg), "test"))
+    scene = Scene(cfg.scene)
+    try:
+        first = run_episode(cfg, scene=scene)
+        assert any(t.cut_success for t in first.targets), "the first episode must cut something for the test to bite"
+        assert scene.removed.any()
+        second = _comparable(build_report(run_episode(cfg, scene=scene), "test"))
+    finally:
+        scene.close()
+    assert _comparable(build_report(first, "test")) == fresh
+    assert second == fresh
+
+
+def test_reset_restores_cut_shoots():
+    scene = Scene(SceneConfig.from_toml("assets/scenes/ci.toml"))
+    try:
+        built = (scene.model.geom_group.copy(), scene.model.geom_contype.copy(), scene.model.geom_conaffinity.copy())
+        scene.remove_shoot(0)
+        assert scene.removed[0] and not scene.drag_active[scene.drag_shoot == 0].any()
+        scene.reset()
+        assert not scene.removed.any() and scene.drag_active.all()
+        for now, before in zip((scene.model.geom_group, scene.model.geom_contype, scene.model.geom_conaffinity), built):
+            np.testing.assert_array_equal(now, before)
+        scene.advance(0.05)
+        assert (scene.capture().truth.visibility[0] >= 0).all()
+    finally:
+        scene.close()
+
+
+def test_reused_scene_must_match_the_config():
+    cfg = _ci_config()
+    scene = Scene(cfg.scene.with_seed(1))
+    try:
+        with pytest.raises(ConfigError, match="scene"):
+            run_episode(cfg, scene=scene)
+    finally:
+        scene.close()
+
+
+
+def test_ik_restarts_draw_from_the_stream_they_are_given():
+    """An unreachable goal forces restarts: with a stream of its own (the scorer's) the arm's stays untouched."""
+    from harvest.ik import ArmIK, IKConfig
+    from sim.arm import ArmConfig
+
+    cfg = IKConfig(max_iters=60, restart_every=20)
+    ik = ArmIK(ArmConfig(), config=cfg)
+    far = np.asarray(ArmConfig().base_pos_m, float) + np.array([3.0, 0.0, 0.5])
+    before = ik.rng.bit_generator.state
+    res = ik.solve(far, np.array([1.0, 0.0, 0.0]), rng=np.random.default_rng(5))
+    assert not res.converged and res.restarts > 0
+    assert ik.rng.bit_generator.state == before
+    ik.solve(far, np.array([1.0, 0.0, 0.0]))
+    assert ik.rng.bit_generator.state != before
