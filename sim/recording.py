@@ -24,14 +24,26 @@ from sim.scene import Frame, Scene
 FORMAT_VERSION = 1
 
 
-def write_json_atomic(path: Path, data: object) -> None:
-    """Write JSON to path via a temporary file and rename."""
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write bytes to path via a uniquely named temporary file beside it, fsync'ed, then renamed over
+    it: readers see the old file or the whole new one, never a part (the one atomic writer)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1)
-    os.chmod(tmp, 0o644)  # mkstemp makes it owner-only
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json_atomic(path: Path, data: object) -> None:
+    """Write JSON to path atomically (write_bytes_atomic)."""
+    write_bytes_atomic(path, json.dumps(data, indent=1).encode())
 
 
 def frame_entry(index: int, frame: Frame) -> dict:
