@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--imgsz", type=int, default=320)
     p.add_argument("--batch", type=int, default=16)
-    p.add_argument("--nbs", type=int, default=64)
+    p.add_argument("--nbs", type=int, default=16)
     p.add_argument("--close-mosaic", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--warmup-epochs", type=float, default=3.0)

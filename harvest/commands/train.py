@@ -23,14 +23,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt with its saved settings")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--nbs", type=int, default=64, help="nominal batch for gradient accumulation (default 64)")
+    p.add_argument("--nbs", type=int, default=16,
+                   help="nominal batch for gradient accumulation (default 16: one step per batch of 16; the reference's "
+                        "64 gives four times fewer optimiser steps)")
     p.add_argument("--warmup-epochs", type=float, default=3.0, help="warm-up length in epochs (>= 100 iterations)")
     p.add_argument("--limit", type=int, default=None, help="use only the first N images of each split")
     p.add_argument("--close-mosaic", type=int, default=10, help="epochs at the end without mosaic (default 10)")
     p.add_argument("--val-period", type=int, default=1, help="validate every N epochs (and at the end)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--export", type=Path, default=None, help="also write best.pt here as shipped weights")
+    p.add_argument("--rect", action="store_true",
+                   help="train on the rect validation shape (320x256 at 320) instead of imgsz x imgsz squares")
+    p.add_argument("--mosaic-canvas", type=float, default=2.0,
+                   help="mosaic canvas in output sizes: 2 (default) lays four whole images on a canvas twice the "
+                        "input and crops; 1 is the earlier one-image canvas")
+    p.add_argument("--small-box-px", type=float, default=16.0,
+                   help="assigner: GT sides under this many input px widened to it when choosing candidate anchors "
+                        "(default 16; 0 = off)")
+    p.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
+                   help="CPU bfloat16 autocast + channels_last (auto: where the CPU has AMX / AVX512-BF16)")
     p.set_defaults(func=run)
+
+
+BF16 = {"auto": None, "on": True, "off": False}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,7 +63,9 @@ def run(args: argparse.Namespace) -> int:
         config = TrainConfig(data=str(args.data), model=args.model, epochs=args.epochs, imgsz=args.imgsz,
                              batch=args.batch, out=str(args.out), device=args.device, seed=args.seed, nbs=args.nbs,
                              close_mosaic=args.close_mosaic, val_period=args.val_period, threads=args.threads,
-                             warmup_epochs=args.warmup_epochs, limit=args.limit)
+                             warmup_epochs=args.warmup_epochs, limit=args.limit, square=not args.rect,
+                             small_box_px=args.small_box_px, bf16=BF16[args.bf16],
+                             augment={"mosaic_canvas_scale": args.mosaic_canvas} if args.mosaic_canvas != 2.0 else {})
     t = time.perf_counter()
     result = train(config, resume=args.resume)
     print(json.dumps(result["last"]))

@@ -5,6 +5,13 @@ mosaic, random affine, rotation, horizontal flip, occlusion, HSV jitter, brightn
 Gaussian blur, Gaussian noise. Geometric steps move boxes, keypoints and visibility with the
 pixels (geometry.py); photometric steps leave labels untouched. The same Generator state gives
 the same output.
+
+The mosaic, as the reference trainer builds it, lays four whole images on a canvas
+`mosaic_canvas_scale` (2) times the output size around a random split point in its central half;
+the random affine then maps the canvas centre to the output centre, so it crops and scales the
+canvas to the output (`out_wh`, e.g. a 320 x 320 training square). With scale 1 the canvas is the
+size of one image and shows one quadrant-sized part of each (the earlier pipeline). A sample that
+is not the output size (no mosaic) is centred on it by the same affine (a letterbox when scale 1).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ class AugmentConfig:
 
     # YOLO pipeline
     mosaic_probability: float = 1.0
+    mosaic_canvas_scale: float = 2.0  # canvas = this x the output size (reference: 2; 1 = one-image canvas)
     affine_probability: float = 1.0
     affine_degrees: float = 0.0
     affine_translate_fraction: float = 0.1
@@ -79,6 +87,8 @@ class AugmentConfig:
                 raise ConfigError(f.name, value, "must be >= 0")
             if (f.name.endswith("_probability") or f.name.endswith("_fraction")) and value > 1:
                 raise ConfigError(f.name, value, "must be <= 1")
+        if self.mosaic_canvas_scale < 1:
+            raise ConfigError("mosaic_canvas_scale", self.mosaic_canvas_scale, "must be >= 1")
         if self.affine_scale_fraction >= 1:
             raise ConfigError("affine_scale_fraction", self.affine_scale_fraction, "must be < 1 (scale 1 +- it)")
         if self.affine_shear_degrees >= 90:
@@ -108,25 +118,34 @@ class AugmentConfig:
         return BoxFilter(self.min_box_side_px, self.min_area_kept_fraction)
 
 
-def _mosaic(sample: Sample, others: Sequence[Sample], c: AugmentConfig, rng: np.random.Generator) -> Sample:
-    """Mosaic with three samples drawn from `others` (the sample itself when there are none)."""
+def _mosaic(sample: Sample, others: Sequence[Sample], c: AugmentConfig, rng: np.random.Generator,
+            out_wh: tuple[int, int]) -> Sample:
+    """Mosaic on a canvas mosaic_canvas_scale x out_wh, with three samples drawn from `others` (or the sample itself)."""
     pool = list(others) if others else [sample]
     picks = tuple(pool[int(i)] for i in rng.integers(0, len(pool), size=3))
-    w, h = sample.width, sample.height
+    w, h = round(c.mosaic_canvas_scale * out_wh[0]), round(c.mosaic_canvas_scale * out_wh[1])
     cx = int(rng.integers(w // 4, max(3 * w // 4, w // 4 + 1)))
     cy = int(rng.integers(h // 4, max(3 * h // 4, h // 4 + 1)))
-    return mosaic_samples((sample, *picks), cx, cy, c.box_filter)
+    return mosaic_samples((sample, *picks), cx, cy, c.box_filter, (w, h))
 
 
-def _affine(sample: Sample, c: AugmentConfig, rng: np.random.Generator) -> Sample:
-    """Random rotation, scale, shear and translation about the image centre (Ultralytics' RandomPerspective)."""
+def _affine(sample: Sample, c: AugmentConfig, rng: np.random.Generator, out_wh: tuple[int, int]) -> Sample:
+    """Random rotation, scale, shear and translation, the sample's centre to out_wh's (Ultralytics' RandomPerspective)."""
     angle = rng.uniform(-c.affine_degrees, c.affine_degrees)
     scale = rng.uniform(1 - c.affine_scale_fraction, 1 + c.affine_scale_fraction)
     shear_x, shear_y = rng.uniform(-c.affine_shear_degrees, c.affine_shear_degrees, size=2)
     tx, ty = rng.uniform(-c.affine_translate_fraction, c.affine_translate_fraction, size=2)
-    w, h = sample.width, sample.height
-    matrix = affine_matrix(w, h, angle, scale, shear_x, shear_y, tx * w, ty * h)
-    return warp_sample(sample, matrix, c.box_filter)
+    w, h = out_wh
+    matrix = affine_matrix(sample.width, sample.height, angle, scale, shear_x, shear_y, tx * w, ty * h, out_wh)
+    return warp_sample(sample, matrix, c.box_filter, out_wh)
+
+
+def _centre(sample: Sample, c: AugmentConfig, out_wh: tuple[int, int]) -> Sample:
+    """The sample's centre on out_wh's, unscaled: a centre crop of a larger canvas or a letterbox of a smaller image."""
+    if (sample.width, sample.height) == out_wh:
+        return sample
+    matrix = affine_matrix(sample.width, sample.height, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, out_wh)
+    return warp_sample(sample, matrix, c.box_filter, out_wh)
 
 
 def _rotation(sample: Sample, c: AugmentConfig, rng: np.random.Generator) -> Sample:
@@ -141,14 +160,18 @@ def _pixels(sample: Sample, image: np.ndarray) -> Sample:
     return Sample(image, sample.instances, sample.file_name)
 
 
-def augment(sample: Sample, config: AugmentConfig, rng: np.random.Generator, others: Sequence[Sample] = ()) -> Sample:
-    """One augmented copy of `sample`; `others` feeds the mosaic's three extra tiles."""
+def augment(sample: Sample, config: AugmentConfig, rng: np.random.Generator, others: Sequence[Sample] = (),
+            out_wh: tuple[int, int] | None = None) -> Sample:
+    """One augmented copy of `sample`, out_wh (default its own size) pixels; `others` feeds the mosaic's extra tiles."""
     c = config
     s = sample
+    out_wh = out_wh or (sample.width, sample.height)
     if rng.random() < c.mosaic_probability:
-        s = _mosaic(s, others, c, rng)
+        s = _mosaic(s, others, c, rng, out_wh)
     if rng.random() < c.affine_probability:
-        s = _affine(s, c, rng)
+        s = _affine(s, c, rng, out_wh)
+    else:
+        s = _centre(s, c, out_wh)
     if rng.random() < c.rotation_probability:
         s = _rotation(s, c, rng)
     if rng.random() < c.flip_probability:

@@ -100,9 +100,10 @@ def transform_instances(
     return tuple(i for i in moved if i is not None)
 
 
-def warp_sample(sample: Sample, matrix: np.ndarray, box_filter: BoxFilter) -> Sample:
-    """Warp image and labels by a 3x3 affine matrix, keeping the image size."""
-    w, h = sample.width, sample.height
+def warp_sample(sample: Sample, matrix: np.ndarray, box_filter: BoxFilter,
+                out_wh: tuple[int, int] | None = None) -> Sample:
+    """Warp image and labels by a 3x3 affine matrix into an out_wh image (default: the same size)."""
+    w, h = out_wh or (sample.width, sample.height)
     image = cv2.warpAffine(
         sample.image, matrix[:2], (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
         borderValue=BORDER_VALUE,
@@ -154,26 +155,34 @@ def rotation_about(angle_degrees: float, scale: float, cx: float, cy: float) -> 
 
 def affine_matrix(
     width: int, height: int, angle_degrees: float, scale: float, shear_x_degrees: float, shear_y_degrees: float,
-    translate_x_px: float, translate_y_px: float,
+    translate_x_px: float, translate_y_px: float, out_wh: tuple[int, int] | None = None,
 ) -> np.ndarray:
-    """Ultralytics' random-affine composition: rotate+scale and shear about the centre, then shift."""
+    """Ultralytics' random-affine composition: rotate+scale and shear about the centre, then shift.
+
+    The source image's centre goes to the centre of the output (out_wh, default the source size) plus
+    the shift; with a mosaic canvas twice the output size this is the reference's crop of the canvas.
+    """
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    ow, oh = out_wh or (width, height)
     shear = np.eye(3)
     shear[0, 1] = np.tan(np.radians(shear_x_degrees))
     shear[1, 0] = np.tan(np.radians(shear_y_degrees))
-    centred = translation(cx + translate_x_px, cy + translate_y_px) @ shear
+    centred = translation((ow - 1) / 2.0 + translate_x_px, (oh - 1) / 2.0 + translate_y_px) @ shear
     return centred @ rotation_about(angle_degrees, scale, 0.0, 0.0) @ translation(-cx, -cy)
 
 
-def mosaic_samples(samples: tuple[Sample, Sample, Sample, Sample], cx: int, cy: int, box_filter: BoxFilter) -> Sample:
-    """Tile four samples around the split point (cx, cy) of a canvas the size of the first.
+def mosaic_samples(samples: tuple[Sample, Sample, Sample, Sample], cx: int, cy: int, box_filter: BoxFilter,
+                   canvas_wh: tuple[int, int] | None = None) -> Sample:
+    """Tile four whole samples around the split point (cx, cy) of a canvas (the size of the first by default).
 
-    Sample 0 shows its bottom-right corner in the top-left quadrant, 1 its bottom-left corner in
-    the top-right, 2 its top-right corner in the bottom-left and 3 its top-left corner in the
-    bottom-right (Ultralytics' layout, without rescaling); labels are shifted and clipped to the
+    Sample 0 puts its bottom-right corner on the split point (it fills the top-left quadrant), 1 its
+    bottom-left corner (top-right), 2 its top-right corner (bottom-left) and 3 its top-left corner
+    (bottom-right): Ultralytics' layout, without rescaling. On a canvas twice the input size (the
+    reference trainer's mosaic) every tile shows whole when it fits its quadrant; on a canvas the size of
+    one image only the part of each tile inside its quadrant shows. Labels are shifted and clipped to the
     quadrant they land in.
     """
-    w, h = samples[0].width, samples[0].height
+    w, h = canvas_wh or (samples[0].width, samples[0].height)
     canvas = np.full((h, w, 3), BORDER_VALUE, dtype=np.uint8)
     quadrants = ((0, 0, cx, cy), (cx, 0, w, cy), (0, cy, cx, h), (cx, cy, w, h))
     instances: list[Instance] = []

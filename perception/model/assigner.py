@@ -1,4 +1,10 @@
-"""Task-aligned assigner (TOOD / YOLOv8): anchors inside a GT ranked by score^alpha * CIoU^beta, top-k per GT."""
+"""Task-aligned assigner (TOOD / YOLOv8): anchors inside a GT ranked by score^alpha * CIoU^beta, top-k per GT.
+
+The small-box rule (the reference trainer's): when choosing a GT's candidate anchors, box sides under
+`min_box_px` are widened to `min_box_px` about the box centre, so that a shoot narrower than the
+finest stride still has anchors inside it (with 16 px and strides 8/16/32 every GT gets at least one
+stride-8 candidate). Alignment, targets and loss still use the true box.
+"""
 
 from __future__ import annotations
 
@@ -21,6 +27,15 @@ class Assignment(NamedTuple):
     gt_idx: torch.Tensor  # (bs, A) index of the assigned GT in 0..M-1
 
 
+def enlarge_small_boxes(boxes: torch.Tensor, min_side: float) -> torch.Tensor:
+    """(..., 4) xyxy boxes with every side shorter than min_side widened to min_side about its centre."""
+    if min_side <= 0:
+        return boxes
+    centre = (boxes[..., :2] + boxes[..., 2:]) / 2
+    half = (boxes[..., 2:] - boxes[..., :2]).clamp(min=min_side) / 2
+    return torch.cat((centre - half, centre + half), -1)
+
+
 def anchors_in_boxes(points: torch.Tensor, boxes: torch.Tensor, eps: float = 1e-9) -> torch.Tensor:
     """(A, 2) points strictly inside (bs, M, 4) xyxy boxes -> (bs, M, A) bool."""
     lt = points[None, None] - boxes[..., None, :2]  # (bs, M, A, 2)
@@ -31,9 +46,11 @@ def anchors_in_boxes(points: torch.Tensor, boxes: torch.Tensor, eps: float = 1e-
 class TaskAlignedAssigner(nn.Module):
     """Assign each GT its top-k inside anchors by align = score^alpha * CIoU^beta; an anchor claimed twice keeps the larger IoU."""
 
-    def __init__(self, topk: int = 10, num_classes: int = 1, alpha: float = 0.5, beta: float = 6.0, eps: float = 1e-9) -> None:
+    def __init__(self, topk: int = 10, num_classes: int = 1, alpha: float = 0.5, beta: float = 6.0, eps: float = 1e-9,
+                 min_box_px: float = 0.0) -> None:
         super().__init__()
         self.topk, self.nc, self.alpha, self.beta, self.eps = topk, num_classes, alpha, beta, eps
+        self.min_box_px = min_box_px
 
     @torch.no_grad()
     def forward(self, pd_scores: torch.Tensor, pd_boxes: torch.Tensor, points: torch.Tensor,
@@ -45,7 +62,7 @@ class TaskAlignedAssigner(nn.Module):
             zeros = torch.zeros(bs, a, dtype=torch.long, device=pd_scores.device)
             return Assignment(zeros, torch.zeros_like(pd_boxes), torch.zeros_like(pd_scores), zeros.bool(), zeros)
 
-        candidates = anchors_in_boxes(points, gt_boxes) & gt_valid[..., None]  # (bs, M, A)
+        candidates = anchors_in_boxes(points, enlarge_small_boxes(gt_boxes, self.min_box_px)) & gt_valid[..., None]
         overlaps = torch.zeros(bs, m, a, dtype=pd_boxes.dtype, device=pd_boxes.device)
         b_idx, g_idx, a_idx = candidates.nonzero(as_tuple=True)
         overlaps[b_idx, g_idx, a_idx] = bbox_ciou(gt_boxes[b_idx, g_idx], pd_boxes[b_idx, a_idx]).squeeze(-1).clamp_(0)

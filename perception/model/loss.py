@@ -14,6 +14,7 @@ from perception.model.decode import decode_boxes, keypoints_grid
 from perception.model.head import RawPreds
 
 LOSS_NAMES = ("box", "pose", "kobj", "cls", "dfl")
+SMALL_BOX_PX = 16.0  # candidate anchors of GT sides under this come from the side widened to it (the reference's rule)
 
 
 @dataclass(frozen=True)
@@ -64,12 +65,14 @@ class Loss:
     then K keypoints x y v in input pixels (v = 0 for unlabelled or invisible, anything else visible).
     """
 
-    def __init__(self, model: nn.Module, gains: LossGains = LossGains(), topk: int = 10) -> None:
+    def __init__(self, model: nn.Module, gains: LossGains = LossGains(), topk: int = 10,
+                 min_box_px: float = SMALL_BOX_PX) -> None:
+        """`min_box_px`: the assigner's small-box rule (0 turns it off)."""
         head = model.head
         self.nc, self.reg_max = head.nc, head.reg_max
         self.nkpt = head.kpt_shape[0]
         self.gains = gains
-        self.assigner = TaskAlignedAssigner(topk=topk, num_classes=self.nc, alpha=0.5, beta=6.0)
+        self.assigner = TaskAlignedAssigner(topk=topk, num_classes=self.nc, alpha=0.5, beta=6.0, min_box_px=min_box_px)
         self.sigmas = torch.full((self.nkpt,), 1.0 / self.nkpt)  # COCO's sigmas only apply to 17 keypoints
 
     def __call__(self, raw: RawPreds, targets: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

@@ -4,10 +4,13 @@
     for images, targets, metas in ds.batches(batch_size=16, rng=np.random.default_rng(0)):
         raw = model(images); loss, items = Loss(model)(raw, targets)
 
-Images are read once, resized so that their longer side is `imgsz` (with their labels, through
-perception.data's resize) and cached in memory, as Ultralytics' RAM cache does. Every batch
-letterboxes to one rectangular input shape: `imgsz` wide (for landscape images) and the height
-rounded up to a multiple of 32 (Ultralytics' rect shapes; 320 x 256 for 640 x 480 images).
+Images are read and decoded once, resized so that their longer side is `imgsz` (with their labels,
+through perception.data's resize) and cached in memory, as Ultralytics' RAM cache does. With
+`square=True` (training, as the reference trains) augmented images come out `imgsz` x `imgsz`: the
+mosaic canvas is twice that and the affine crops it. Otherwise (and always for validation, as the
+reference validates) every batch letterboxes to one rectangular input shape: `imgsz` wide (for
+landscape images) and the height rounded up to a multiple of 32 (Ultralytics' rect shapes; 320 x 256
+for 640 x 480 images).
 """
 
 from __future__ import annotations
@@ -130,15 +133,19 @@ class PoseDataset:
     """One split of a dataset folder, cached at training size."""
 
     def __init__(self, root: str | Path, split: str, imgsz: int = 640, augment: AugmentConfig | None = None,
-                 limit: int | None = None) -> None:
-        """Read and cache the split; `augment` None means a validation set (originals kept for `val_items`)."""
+                 limit: int | None = None, square: bool = False) -> None:
+        """Read and cache the split; `augment` None means a validation set (originals kept for `val_items`).
+
+        `square` makes the training batches imgsz x imgsz (validation batches stay rect).
+        """
         self.root, self.split, self.imgsz = Path(root), split, imgsz
         self.augment = augment
         originals = load_split(root, split, limit)
         self.originals = originals if augment is None else None
         self.samples = [resize_sample(s, *resized_size(s.width, s.height, imgsz), KEEP) for s in originals]
         w, h = (originals[0].width, originals[0].height) if originals else (imgsz, imgsz)
-        self.shape = input_shape(w, h, imgsz)
+        self.shape = (imgsz, imgsz) if square else input_shape(w, h, imgsz)
+        self.square = square
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -147,7 +154,8 @@ class PoseDataset:
         """(letterboxed RGB, targets (n, 29), Meta) of one cached sample, augmented when `augment`."""
         s = self.samples[index]
         if augment is not None:
-            s = augment_sample(s, augment, rng, self.samples)
+            out_wh = (self.shape[1], self.shape[0]) if self.square else None
+            s = augment_sample(s, augment, rng, self.samples, out_wh)
         image, lb = letterbox(s.image, self.shape, scaleup=False)
         return image, targets_tensor(s, lb), Meta(s.file_name, lb, s)
 

@@ -8,7 +8,12 @@
   iterations: bias lr 0.1 -> lr, other lrs 0 -> lr, momentum 0.8 -> 0.937, accumulate 1 -> nbs / batch.
 * Linear decay lf(e) = (1 - e / E)(1 - lrf) + lrf with lrf 0.01 (final lr 1 % of lr0).
 * EMA of the weights, decay 0.9999 (1 - exp(-updates / 2000)); validation and checkpoints use it.
-* Gradient-norm clipping at 10; AMP (float16 autocast + GradScaler) on CUDA.
+* Gradient-norm clipping at 10; AMP (float16 autocast + GradScaler) on CUDA; on a CPU with bfloat16
+  support (AMX or AVX512-BF16) the forward runs under bfloat16 autocast in channels_last memory order,
+  the loss in float32 (`bf16=None` picks this automatically; False is plain float32).
+* The data pipeline of the reference: square `imgsz` x `imgsz` training inputs, the mosaic on a canvas
+  twice that size, and the assigner's small-box rule (`small_box_px` 16); `square=False`,
+  `augment={"mosaic_canvas_scale": 1.0}` and `small_box_px=0` give the earlier pipeline back.
 * Mosaic off for the last `close_mosaic` epochs.
 * Seeded: the data order and augmentation of epoch e come from a generator keyed to (seed, e), so a
   resumed run repeats exactly what an uninterrupted one does.
@@ -34,6 +39,7 @@ from torch import nn
 from perception.data.augment import AugmentConfig
 from perception.data.errors import DatasetError
 from perception.model import Loss, build_model
+from perception.model.loss import SMALL_BOX_PX
 from perception.train.dataset import PoseDataset
 from perception.train.metrics import METRIC_KEYS, fitness
 from perception.train.validate import evaluate
@@ -62,7 +68,7 @@ class TrainConfig:
     warmup_epochs: float = 3.0
     warmup_momentum: float = 0.8
     warmup_bias_lr: float = 0.1
-    nbs: int = 64
+    nbs: int = 16  # nominal batch; the reference's 64 gives a CPU budget four times fewer optimiser steps
     close_mosaic: int = 10
     grad_clip: float = 10.0
     ema_decay: float = 0.9999
@@ -73,6 +79,9 @@ class TrainConfig:
     threads: int | None = None
     stop_after: int | None = None  # end this call after N epochs (simulates an interruption; tests)
     augment: dict = field(default_factory=dict)  # AugmentConfig overrides
+    square: bool = True  # imgsz x imgsz training inputs (False: the validation's rect shape, 320 x 256 at 320)
+    small_box_px: float = SMALL_BOX_PX  # the assigner's small-box rule (0 = off)
+    bf16: bool | None = None  # CPU bfloat16 autocast + channels_last; None = where the CPU supports it
 
     def __post_init__(self) -> None:
         """Check the numbers that would otherwise fail late."""
@@ -84,6 +93,8 @@ class TrainConfig:
             raise ConfigError("imgsz", self.imgsz, "must be a multiple of 32")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ConfigError("device", self.device, "must be cpu or cuda")
+        if not (isinstance(self.small_box_px, (int, float)) and 0 <= self.small_box_px < 1e4):
+            raise ConfigError("small_box_px", self.small_box_px, "must be a number >= 0")
         AugmentConfig(**self.augment)
 
 
@@ -127,6 +138,40 @@ def parameter_groups(model: nn.Module, weight_decay: float) -> list[dict]:
 def lr_factor(epoch: float, epochs: int, lrf: float) -> float:
     """Linear decay from 1 to lrf over the run."""
     return (1 - epoch / epochs) * (1.0 - lrf) + lrf
+
+
+def cpu_bf16_supported() -> bool:
+    """True when this CPU runs bfloat16 natively (AMX tiles or AVX512-BF16) and a bf16 autocast conv works."""
+    cpu = getattr(torch, "cpu", None)
+    native = False
+    for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        check = getattr(cpu, name, None)
+        try:
+            native = native or bool(check and check())
+        except RuntimeError:
+            continue
+    if not native:
+        return False
+    try:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            y = nn.functional.conv2d(torch.ones(1, 3, 8, 8), torch.ones(4, 3, 3, 3))
+        return y.dtype == torch.bfloat16 and bool(torch.isfinite(y.float()).all())
+    except RuntimeError:
+        return False
+
+
+def forward_loss(model: nn.Module, loss_fn: Loss, images: torch.Tensor, targets: list[torch.Tensor], bf16: bool = False,
+                 cuda_amp: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """The model's forward under bfloat16 autocast on the CPU (bf16) or float16 on CUDA (cuda_amp), the loss in float32."""
+    if bf16:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            raw = model(images)
+    else:
+        with torch.autocast("cuda", enabled=cuda_amp):
+            raw = model(images)
+    raw = raw._replace(box=raw.box.float(), cls=raw.cls.float(), kpt=raw.kpt.float(),
+                       anchors=raw.anchors.float(), strides=raw.strides.float())
+    return loss_fn(raw, targets)
 
 
 def seed_everything(seed: int) -> None:
@@ -182,10 +227,13 @@ class Trainer:
         seed_everything(c.seed)
         self.device = torch.device(c.device)
         self.amp = self.device.type == "cuda"
-        self.model = build_model(c.model).to(self.device).train()
+        on_cpu = self.device.type == "cpu"
+        self.bf16 = on_cpu and (cpu_bf16_supported() if c.bf16 is None else bool(c.bf16))
+        self.memory_format = torch.channels_last if self.bf16 else torch.contiguous_format
+        self.model = build_model(c.model).to(self.device, memory_format=self.memory_format).train()
         aug = AugmentConfig(**c.augment)
         self.aug, self.aug_last = aug, dataclasses.replace(aug, mosaic_probability=0.0)
-        self.train_set = PoseDataset(c.data, "train", c.imgsz, augment=aug, limit=c.limit)
+        self.train_set = PoseDataset(c.data, "train", c.imgsz, augment=aug, limit=c.limit, square=c.square)
         if len(self.train_set) == 0:
             raise DatasetError(f"{c.data}: the train split is empty")
         self.val_set = PoseDataset(c.data, c.val_split, c.imgsz, augment=None, limit=c.limit)
@@ -194,7 +242,7 @@ class Trainer:
         self.optimizer = torch.optim.SGD(parameter_groups(self.model, wd), lr=c.lr0, momentum=c.momentum, nesterov=True)
         for g in self.optimizer.param_groups:
             g["initial_lr"] = c.lr0
-        self.loss_fn = Loss(self.model)
+        self.loss_fn = Loss(self.model, min_box_px=c.small_box_px)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.ema = ModelEMA(self.model, c.ema_decay, c.ema_tau)
         self.start_epoch, self.best_fitness = 0, -1.0
@@ -236,12 +284,9 @@ class Trainer:
             ni = i + self.nb * epoch
             if ni <= self.nw:
                 self._warmup(ni, epoch)
-            images = images.to(self.device, non_blocking=True)
+            images = images.to(self.device, non_blocking=True).contiguous(memory_format=self.memory_format)
             targets = [t.to(self.device) for t in targets]
-            with torch.autocast("cuda", enabled=self.amp):
-                raw = self.model(images)
-            loss, items = self.loss_fn(raw._replace(box=raw.box.float(), cls=raw.cls.float(), kpt=raw.kpt.float()),
-                                       targets)
+            loss, items = forward_loss(self.model, self.loss_fn, images, targets, self.bf16, self.amp)
             self.scaler.scale(loss).backward()
             if ni - last_step >= self.accumulate or i == self.nb - 1:
                 self.optimizer_step()

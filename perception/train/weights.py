@@ -19,7 +19,7 @@ DEFAULT_IMGSZ = 320
 
 def half_state_dict(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     """The state dict with floating tensors in float16 (integer buffers kept)."""
-    return {k: (v.detach().half() if v.is_floating_point() else v.detach()).cpu().clone()
+    return {k: (v.detach().half() if v.is_floating_point() else v.detach()).cpu().contiguous().clone()
             for k, v in model.state_dict().items()}
 
 
