@@ -11,7 +11,8 @@ States (`State`), per target after one survey:
   static copies of nearby branches) is the target; unreachable ones are dropped.
 * OBSERVE: camera at `standoff_m` from the pick point, looking along the approach; N frames at the
   camera rate (scene.config.camera.fps) while the tree sways.
-* LOCALIZE: detect, track, fuse, deproject (harvest.localization) -> fused pick point in the world.
+* LOCALIZE: the one pipeline of perception.pipeline (re-acquire the target in a gate sized from the
+  expected sway, refresh its keypoints in every frame, deproject every frame, fuse in 3-D) -> pick point.
 * PRECUT / APPROACH: joint move to `precut_offset_m` before the fused pick point along the approach
   axis, then a straight IK-tracked approach to it, and settling.
 * CUT: success when the cutter site is within `cut_tolerance_m` of the *true* pick point at that
@@ -34,10 +35,11 @@ import numpy as np
 from harvest.controller import ArmController, ControllerConfig
 from harvest.detectors import build_detector, resolve_detector
 from harvest.ik import ArmIK, Capsule, IKConfig, approach_axis, segment_point_distance
-from harvest.localization import Localization, LocalizationConfig, Localizer, shoot_world_from_frame
 from harvest.survey import Candidate, merge_candidates
 from harvest.timing import StageTimer
 from perception.deproject import Intrinsics
+from perception.pipeline import (CameraModel, Localization, LocalizeConfig, Status, TargetLocalizer,
+                                 single_frame_world)
 from perception.metrics3d import keypoint_errors_mm
 from sim import validate as V
 from sim.arm import CAMERA_SITE
@@ -69,7 +71,7 @@ class EpisodeConfig:
     detector: str = "ecs-tea"  # the shipped weights; "oracle" = ground truth + pixel noise
     oracle_pixel_noise_px: float = 1.0
     oracle_miss_rate: float = 0.0
-    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    localization: LocalizeConfig = field(default_factory=LocalizeConfig)
     targets: int = 10  # K: attempts before the episode ends
     time_budget_s: float = 120.0  # simulated seconds
     standoff_m: float = 0.35
@@ -81,7 +83,8 @@ class EpisodeConfig:
     survey_standoff_m: float = 0.55
     obstacle_radius_m: float = 0.35  # branch copies within this distance of the target enter the IK
     obstacle_exclusion_m: float = 0.03  # ... except those this close to the pick point (the blades must reach it)
-    max_survey_shift_m: float = 0.05  # not cut if the fused pick point is this far off the survey's line of sight
+    reacquire_gate_m: float = 0.025  # re-acquisition gate around the survey's pick point in still air ...
+    reacquire_gate_per_wind2_m: float = 0.0025  # ... plus this times the squared wind speed (drag, so sway, ~ U^2)
     ik: IKConfig = field(default_factory=IKConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
 
@@ -95,6 +98,8 @@ class EpisodeConfig:
         V.in_range("oracle_miss_rate", self.oracle_miss_rate, 0.0, 1.0)
         V.non_negative("oracle_pixel_noise_px", self.oracle_pixel_noise_px)
         V.positive("survey_standoff_m", self.survey_standoff_m)
+        V.positive("reacquire_gate_m", self.reacquire_gate_m)
+        V.non_negative("reacquire_gate_per_wind2_m", self.reacquire_gate_per_wind2_m)
         if not self.survey_points_m:
             raise V.ConfigError("survey_points_m", self.survey_points_m, "needs at least one aim point")
 
@@ -193,19 +198,16 @@ class Episode:
         self.controller = ArmController(sc, self.ik, cfg.controller, self.timer, on_tick=self._on_tick)
         self.controller.reset_command()
         self.intr = Intrinsics.from_json(sc.intrinsics.to_json(cfg.scene.camera))
-        self.depth_scale = cfg.scene.camera.depth_units_m
+        self.camera = CameraModel.from_json(sc.intrinsics.to_json(cfg.scene.camera))
         detector = build_detector(self.detector_name, cfg.scene.seed, cfg.oracle_pixel_noise_px,
                                   cfg.oracle_miss_rate)
         self.rs_filter = None
         if cfg.localization.rule == "rs-temporal":
-            from perception.rs_temporal import RsTemporalConfig, RsTemporalFilter
+            from perception.rs_temporal import RsTemporalFilter
 
-            cam = cfg.scene.camera
-            self.rs_filter = RsTemporalFilter(self.intr, RsTemporalConfig(
-                depth_units_m=cam.depth_units_m, baseline_mm=cam.baseline_m * 1000, fps=int(round(cam.fps)),
-                disparity_focal_px=cam.depth_focal_px))
-        self.localizer = Localizer(detector, self.intr, cfg.localization, self.depth_scale, self.rs_filter,
-                                   self.timer)
+            self.rs_filter = RsTemporalFilter(self.intr, self.camera.rs_temporal_config(cfg.localization.rs_temporal))
+        self.localizer = TargetLocalizer(detector, self.camera, cfg.localization, PICK_INDEX, self.rs_filter,
+                                         self.timer.stage)
         self.frame_index = 0
         self.state = State.SURVEY
 
@@ -223,6 +225,16 @@ class Episode:
         self.recorder.frame(frame, self.intr)
         self.frame_index += 1
         return frame
+
+    @staticmethod
+    def context(frame: Frame, index: int) -> dict:
+        """What the detector gets beside the image: the frame index and (for the oracle) the ground truth."""
+        return {"index": index, "shoots": frame.truth.to_json() if frame.truth is not None else []}
+
+    def reacquire_gate_m(self) -> float:
+        """Gate around the survey's pick point for re-acquiring a target: grows with the expected sway."""
+        cfg = self.config
+        return cfg.reacquire_gate_m + cfg.reacquire_gate_per_wind2_m * cfg.scene.wind.mean_speed_mps ** 2
 
     def obstacles_near(self, p: np.ndarray) -> list[Capsule]:
         """Static copies of the tree capsules (wood and stems) within obstacle_radius_m of p, except those
@@ -267,11 +279,11 @@ class Episode:
             self.controller.settle()
             frame = self.capture()
             frames.append(frame)
-            dets = self.localizer.detect(frame, self.frame_index)
+            dets = self.localizer.detect(frame.rgb, self.context(frame, self.frame_index))
             self.recorder.detections(dets)
             for det in dets:
-                kw = shoot_world_from_frame(self.intr, frame.depth_z16, frame.T_world_camera, det.keypoints_px,
-                                               self.depth_scale)
+                kw = single_frame_world(self.camera, frame.depth_z16, frame.T_world_camera, det.keypoints_px,
+                                        cfg.localization)
                 found.append((det, kw))
         cands = merge_candidates(found)
         # Scope (scoring only): shoots whose true pick point some survey view saw and the arm can reach.
@@ -312,6 +324,16 @@ class Episode:
             return None
         return {"axis": axis, "up": up, "q_obs": obs.q, "q_pre": pre.q, "q_cut": cut.q}
 
+    def _unreachable_note(self, truth: np.ndarray) -> str:
+        """Why no plan reaches the fused point: the true point out of reach too (the scorer's check, own IK
+        stream), or a localization error that moved the point out of reach."""
+        if not np.isfinite(truth).all():
+            return "out of reach; not a shoot"
+        rng = np.random.default_rng(np.random.SeedSequence([self.config.ik.seed, 0x0A7E, self.frame_index]))
+        reachable = self._plan(truth[PICK_INDEX], truth[PICK_INDEX - 1] - truth[PICK_INDEX], rng=rng) is not None
+        return ("fused pick point out of reach (the true one is reachable: a localization error)" if reachable
+                else "out of reach (the true pick point is unreachable too)")
+
     def select(self, cands: list[Candidate]) -> tuple[Candidate, dict] | None:
         cfg = self.config
         order = sorted((c for c in cands if c.score >= cfg.min_score and c.pick_conf > 0),
@@ -345,7 +367,11 @@ class Episode:
         frames = self.observe(plan)
         self._set_state(State.LOCALIZE)
         first = self.frame_index - len(frames) + 1
-        loc: Localization = self.localizer.localize(frames, first, cand.pick_world, sc.intrinsics)
+        gate_m = self.reacquire_gate_m()
+        loc: Localization = self.localizer.localize(
+            [f.rgb for f in frames], np.stack([f.depth_z16 for f in frames]),
+            np.stack([f.T_world_camera for f in frames]), np.array([f.t for f in frames]),
+            [self.context(f, first + i) for i, f in enumerate(frames)], cand.pick_world, gate_m)
         det = loc.detection
         gi = self._gt_index(det.shoot_id if det is not None else cand.shoot_id_hint,
                             loc.keypoints_world[PICK_INDEX] if loc.detected else cand.pick_world)
@@ -355,27 +381,29 @@ class Episode:
                            keypoints_est_world_m=loc.keypoints_world, keypoints_gt_world_m=gt,
                            keypoint_error_mm=err, pick_error_mm=float(err[PICK_INDEX]), rule_used=loc.rule_used,
                            frames_used=[int(x) for x in loc.frames_used], sigma_m=[float(x) for x in loc.sigma_m],
-                           reported=np.isfinite(det.keypoints_px).all(axis=1) if det is not None else np.zeros(8, bool))
+                           reported=loc.status != Status.NOT_REPORTED)
         self.recorder.localization(loc, gt, frames)
         pick = loc.keypoints_world[PICK_INDEX]
-        if not (loc.detected and np.isfinite(pick).all()):
-            res.note = "not detected at the observation pose" if not loc.detected else "no pick-point depth"
+
+        def stop(note: str) -> TargetResult:
+            res.note = note if gi is not None or not loc.detected else f"{note}; not a shoot"
             res.cycle_time_s = sc.time - t_start
             return res
+
+        if not loc.detected:
+            return stop("gate miss: no detection near the predicted position")
+        if not np.isfinite(pick).all():
+            return stop(loc.reason)
         # A different shoot would sit beside the surveyed one; the survey's depth error lies along the view ray.
         view = frames[-1].T_world_camera[:3, 2]
         shift = pick - cand.pick_world
-        if np.linalg.norm(shift - np.dot(shift, view) * view) > cfg.max_survey_shift_m:
-            res.note = "fused pick point disagrees with the survey"
-            res.cycle_time_s = sc.time - t_start
-            return res
+        if np.linalg.norm(shift - np.dot(shift, view) * view) > gate_m:
+            return stop("gate miss: the fused pick point left the re-acquisition gate")
         stem = loc.keypoints_world[PICK_INDEX - 1] - pick
         stem = stem if np.isfinite(stem).all() and np.linalg.norm(stem) > 1e-4 else None
         plan = self._plan(pick, stem) or self._plan(pick, None)
         if plan is None:
-            res.note = "fused pick point unreachable"
-            res.cycle_time_s = sc.time - t_start
-            return res
+            return stop(self._unreachable_note(gt))
         if gi is not None:
             self.controller.ignore_geoms[:] = sc.geom_shoot == gi
         self._set_state(State.PRECUT)
@@ -391,6 +419,10 @@ class Episode:
             res.cut_error_mm = float(np.linalg.norm(self.controller.cutter_pos() - sc.keypoints_world()[gi, PICK_INDEX])
                                      * 1000)
             res.cut_success = res.cut_error_mm <= cfg.cut_tolerance_m * 1000
+            if not res.cut_success:
+                res.note = f"cut missed ({res.cut_error_mm:.1f} mm)"
+        else:
+            res.note = "not a shoot"
         self.recorder.cut(sc, res)
         if res.cut_success:
             sc.remove_shoot(gi)

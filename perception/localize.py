@@ -1,15 +1,15 @@
-"""Picking-point localization over one recording window: detect, track, sample, fuse, deproject, score.
+"""Picking-point localization over one recording window: detect, follow, sample, fuse, deproject, score.
 
 For a window of N frames ending at frame ``end`` (frames ``end - N + 1 .. end``, oldest first):
 
 1. the detector runs on the window's first frame (the oracle by default; any :class:`Detector`);
-2. the 8 keypoints of every detected shoot are tracked through the N frames (LK by default);
-3. each depth frame is sampled at the tracked pixel; samples of frames the consistency check
-   rejects (displacement > epsilon = 3 px, or abnormal jitter) are discarded;
-4. the N samples are fused by a rule of :data:`perception.fusion.RULES` (``rs-temporal`` runs the
-   SDK filter on the same N depth frames and samples its last output);
-5. the last frame's tracked pixel and the fused depth are deprojected with the recording's
-   intrinsics and moved to the world with that frame's ``T_world_camera``;
+2. the 8 keypoints of every detected shoot get a pixel in every frame (``LocalizeConfig.keypoints``:
+   re-detected in every frame with LK bridging gaps, or LK-tracked from the first frame);
+3. each depth frame is sampled at those pixels (``depth_sampling``: nearest surface cluster or median
+   of a window);
+4-5. :func:`perception.pipeline.fuse_window` fuses them (the paper's array rules on the samples that
+   pass the 2-D consistency check, or every frame deprojected and fused in 3-D by ``kalman``) into
+   world points at the last frame; this is the same function the harvest episode runs;
 6. errors are taken against the ground truth at the last frame, and against the window's mean.
 
 The keypoints scored ("with ground truth") are those of every shoot whose ground-truth visibility
@@ -18,118 +18,31 @@ depth has error NaN: a miss, which PCK counts as a failure and OKS as 0 (docs/me
 
 :func:`observe_window` does steps 1-3 once; :func:`slice_observation` takes the last n frames of an
 observation (recomputing the consistency check on them) so that ``teasim sweep`` compares every
-(rule, N, T) on identical frames; :func:`estimate_depth` and :func:`evaluate` do steps 4-6.
+(rule, N, T) on identical frames; :func:`estimate` and :func:`evaluate` do steps 4-6.
 Shapes: S shoots of the scene (ground-truth order), K = 8 keypoints, N frames.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from perception.deproject import Intrinsics, camera_to_world, deproject
-from perception.depth_sampling import sample_depth
 from perception.detector import Detection, Detector, OracleConfig, OracleDetector
-from perception.fusion import ARRAY_RULES, RS_TEMPORAL_RULE, RULES, fuse_depth
 from perception.metrics3d import DEFAULT_OKS_K, keypoint_errors_mm, oks, shoot_scale_mm
-from perception.rs_temporal import RsTemporalConfig, RsTemporalFilter, rs_temporal_sample
-from perception.tracking import TrackerConfig, TrackResult, consistency_mask, mean_keypoint_distance, track
-from sim.errors import ConfigError
+from perception.pipeline import (CameraModel, FusedKeypoints, LocalizeConfig, LocalizeError, check_depth_range,
+                                 check_frames, check_rule, check_threshold, frame_keypoints, fuse_window, sample_frames)
+from perception.rs_temporal import RsTemporalFilter, rs_temporal_sample
+from perception.tracking import TrackResult, consistency_mask, mean_keypoint_distance
 from sim.keypoints import NUM_KEYPOINTS
 from sim.recording import Recording
 
 DETECTORS: tuple[str, ...] = ("oracle", "ecs-tea")  # names `make_detector` builds
 MATCH_GATE_PX = 20.0  # farthest mean keypoint distance at which a detection is taken for a ground-truth shoot
-
-
-class LocalizeError(ConfigError):
-    """A localization setting, window or detector choice holds a bad value."""
-
-
-@dataclass(frozen=True)
-class CameraModel:
-    """What localization needs of camera.json: colour intrinsics, depth scale and the stereo noise parameters."""
-
-    intrinsics: Intrinsics
-    depth_scale_m: float = 0.001
-    depth_focal_px: float = 383.0  # the depth imager's focal length (adaptive-scaled RMS, rs-temporal delta)
-    baseline_m: float = 0.05
-    subpixel_px: float = 0.08
-    fps: float = 90.0
-
-    @classmethod
-    def from_json(cls, camera: Mapping[str, Any]) -> "CameraModel":
-        """Build from a parsed camera.json (docs/recording-format.md); stereo fields fall back to D435 defaults."""
-        defaults = cls.__dataclass_fields__
-        get = lambda key, name: float(camera.get(key, defaults[name].default))  # noqa: E731
-        return cls(Intrinsics.from_json(camera), get("depth_scale", "depth_scale_m"),
-                   get("depth_focal_px", "depth_focal_px"), get("baseline_m", "baseline_m"),
-                   get("subpixel_px", "subpixel_px"), get("fps", "fps"))
-
-    def rs_temporal_config(self, base: RsTemporalConfig = RsTemporalConfig()) -> RsTemporalConfig:
-        """The SDK filter settings of ``base`` with this camera's depth units, baseline, rate and depth focal."""
-        return dataclasses.replace(base, depth_units_m=self.depth_scale_m, baseline_mm=self.baseline_m * 1000.0,
-                                   fps=max(1, int(round(self.fps))), disparity_focal_px=self.depth_focal_px)
-
-
-@dataclass(frozen=True)
-class LocalizeConfig:
-    """One localization setting: window length, fusion rule and threshold, tracker and depth sampling."""
-
-    frames: int = 10  # N, window length in frames
-    threshold_m: float = 0.01  # T of the adaptive rules (ignored by the others)
-    rule: str = "adaptive"
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    sample_window_px: int = 1  # 1 = the paper's single-pixel sample
-    scaled_k: float = 3.0  # k of adaptive-scaled: T(z) = max(T, k * RMS(z))
-    rs_temporal: RsTemporalConfig = field(default_factory=RsTemporalConfig)  # alpha, delta, persistence
-    depth_range_m: tuple[float, float] | None = None  # score only keypoints at this true depth (None = all)
-
-    def __post_init__(self) -> None:
-        """Check the fields that the modules below do not check themselves."""
-        check_frames("frames", self.frames)
-        check_rule("rule", self.rule)
-        check_threshold("threshold_m", self.threshold_m)
-        if self.depth_range_m is not None:
-            check_depth_range("depth_range_m", self.depth_range_m)
-
-
-def check_depth_range(name: str, value: Any) -> tuple[float, float]:
-    """Raise LocalizeError unless ``value`` is a (low, high) pair of depths with 0 <= low <= high."""
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise LocalizeError(name, value, "needs two depths LOW HIGH in metres") from None
-    if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi):
-        raise LocalizeError(name, value, "needs finite depths with 0 <= LOW <= HIGH (metres)")
-    return lo, hi
-
-
-def check_frames(name: str, value: Any) -> int:
-    """Raise LocalizeError unless ``value`` is an integer window length >= 1."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise LocalizeError(name, value, "the window length N must be an integer >= 1 frame")
-    return int(value)
-
-
-def check_rule(name: str, value: Any) -> str:
-    """Raise LocalizeError unless ``value`` is one of RULES."""
-    if value not in RULES:
-        raise LocalizeError(name, value, f"unknown fusion rule; choose from {' '.join(RULES)}")
-    return value
-
-
-def check_threshold(name: str, value: Any) -> float:
-    """Raise LocalizeError unless ``value`` is a finite threshold >= 0 m."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(value) or value < 0:
-        raise LocalizeError(name, value, "the fusion threshold T must be a finite number >= 0 (metres)")
-    return float(value)
 
 
 def make_detector(name: str = "oracle", *, pixel_noise_px: float = 1.0, miss_rate: float = 0.0,
@@ -222,19 +135,24 @@ def match_detections(detections: Sequence[Detection], shoot_ids: np.ndarray, tru
 
 @dataclass(frozen=True, eq=False)
 class Observation:
-    """Steps 1-3 of one window: detections, tracks, and depth samples (S, 8, N) before and after the check."""
+    """Detections, per-frame keypoint pixels and depth samples (S, 8, N) of one window, before fusion."""
 
     window: Window
     keypoints0_px: np.ndarray  # (S, 8, 2) detections at the first frame, NaN = not detected
     has_truth: np.ndarray  # (S, 8) scored keypoints: visibility > 0 at the detection frame
     tracks: TrackResult  # uv_px (S, 8, N, 2), valid and consistent (S, 8, N)
-    raw_samples_m: np.ndarray  # (S, 8, N) depth at the tracked pixels, NaN = no depth or not tracked
-    samples_m: np.ndarray  # (S, 8, N) raw samples with the consistency-rejected frames set NaN
+    raw_samples_m: np.ndarray  # (S, 8, N) depth at the pixels (LocalizeConfig.depth_sampling), NaN = none
+    samples_m: np.ndarray  # (S, 8, N) raw samples with the 2-D-consistency-rejected frames set NaN
 
     @property
     def rejected(self) -> np.ndarray:
         """(S, 8, N) tracked frames the consistency check rejected."""
         return self.tracks.valid & ~self.tracks.consistent
+
+    @property
+    def times_s(self) -> np.ndarray:
+        """(N,) simulated time of each frame."""
+        return np.array([float(e.get("t", i)) for i, e in enumerate(self.window.entries)])
 
 
 def scored_keypoints(window: Window, depth_range_m: tuple[float, float] | None = None) -> np.ndarray:
@@ -248,30 +166,24 @@ def scored_keypoints(window: Window, depth_range_m: tuple[float, float] | None =
 
 
 def observe_window(recording: Recording, end: int, n_frames: int, detector: Detector,
-                   tracker: TrackerConfig = TrackerConfig(), sample_window_px: int = 1,
-                   camera: CameraModel | None = None,
-                   depth_range_m: tuple[float, float] | None = None) -> Observation:
-    """Detect at the window's first frame, track through its N frames, and sample depth along the tracks.
+                   config: LocalizeConfig = LocalizeConfig(), camera: CameraModel | None = None) -> Observation:
+    """Detect at the window's first frame, follow the keypoints through its N frames, sample depth at them.
 
-    Keypoints are scored if visible at the detection frame and, with ``depth_range_m``, if their
-    true depth there lies in that range (e.g. the 0.3-0.6 m working distance).
+    Keypoints are scored if visible at the detection frame and, with ``config.depth_range_m``, if
+    their true depth there lies in that range (e.g. the 0.3-0.6 m working distance).
     """
     camera = camera or CameraModel.from_json(recording.camera)
     window = load_window(recording, end, n_frames)
     detections = detector.detect(window.rgb[0], window.entries[0])
     kp0 = match_detections(detections, window.shoot_ids, window.keypoints_px[0])
-    detections_per_frame = None
-    if tracker.method == "redetect":
-        detections_per_frame = [[d.keypoints_px for d in detector.detect(window.rgb[t], window.entries[t])]
-                                for t in range(len(window))]
-    tracks = track(list(window.rgb), kp0, tracker, detections_per_frame)
-    raw = sample_depth(window.depth_z16, tracks.uv_px, camera.depth_scale_m, sample_window_px)
+    tracks = frame_keypoints(window.rgb, kp0, config, lambda t: detector.detect(window.rgb[t], window.entries[t]))
+    raw = sample_frames(window.depth_z16, tracks.uv_px, camera, config)
     raw = np.where(tracks.valid, raw, np.nan)
-    return Observation(window, kp0, scored_keypoints(window, depth_range_m), tracks, raw,
+    return Observation(window, kp0, scored_keypoints(window, config.depth_range_m), tracks, raw,
                        np.where(tracks.consistent, raw, np.nan))
 
 
-def slice_observation(obs: Observation, n_frames: int, tracker: TrackerConfig = TrackerConfig()) -> Observation:
+def slice_observation(obs: Observation, n_frames: int, config: LocalizeConfig = LocalizeConfig()) -> Observation:
     """The last ``n_frames`` of an observation, with the consistency check recomputed on those frames only.
 
     Detections and the scored keypoints stay those of the full window's first frame, so every
@@ -287,41 +199,28 @@ def slice_observation(obs: Observation, n_frames: int, tracker: TrackerConfig = 
                                  keypoints_world=w.keypoints_world[cut], keypoints_px=w.keypoints_px[cut],
                                  visibility=w.visibility[cut])
     uv, valid = obs.tracks.uv_px[..., cut, :], obs.tracks.valid[..., cut]
-    consistent = consistency_mask(uv, valid, tracker.epsilon_px, tracker.jitter_k, tracker.jitter_min_px)
+    tr = config.tracker
+    consistent = consistency_mask(uv, valid, tr.epsilon_px, tr.jitter_k, tr.jitter_min_px)
     raw = obs.raw_samples_m[..., cut]
     return Observation(window, obs.keypoints0_px, obs.has_truth, TrackResult(uv, valid, consistent), raw,
                        np.where(consistent, raw, np.nan))
 
 
-def fuse_samples(samples_m: np.ndarray, rule: str, threshold_m: float, camera: CameraModel,
-                 scaled_k: float = 3.0) -> np.ndarray:
-    """Fused depth (...) of samples (..., N) by an array rule, with the camera's stereo noise parameters."""
-    if rule not in ARRAY_RULES:
-        raise LocalizeError("rule", rule, f"not an array rule; choose from {' '.join(ARRAY_RULES)}")
-    return fuse_depth(samples_m, threshold_m, rule, k=scaled_k, focal_px=camera.depth_focal_px,
-                      baseline_m=camera.baseline_m, subpixel_px=camera.subpixel_px).d_hat
-
-
-def estimate_depth(obs: Observation, rule: str, threshold_m: float, camera: CameraModel, scaled_k: float = 3.0,
-                   rs_filter: RsTemporalFilter | None = None, sample_window_px: int = 1) -> np.ndarray:
-    """Fused depth (S, 8) in metres of an observation by ``rule``; NaN where there is none.
+def estimate(obs: Observation, config: LocalizeConfig, camera: CameraModel,
+             rs_filter: RsTemporalFilter | None = None) -> FusedKeypoints:
+    """Fuse an observation by ``config.rule`` (:func:`perception.pipeline.fuse_window`).
 
     ``rs-temporal`` needs ``rs_filter`` (one per camera size, reset here per window); it filters the
-    window's depth frames and samples the last output at the last tracked pixel (tracked keypoints only).
+    window's depth frames and samples the last output at the last tracked pixel.
     """
-    if rule != RS_TEMPORAL_RULE:
-        return fuse_samples(obs.samples_m, rule, threshold_m, camera, scaled_k)
-    if rs_filter is None:
-        raise LocalizeError("rs_filter", None, "rule 'rs-temporal' needs an RsTemporalFilter for the recording")
-    uv_last = obs.tracks.uv_px[..., -1, :]
-    z = rs_temporal_sample(obs.window.depth_z16, uv_last, rs_filter, sample_window_px)
-    return np.where(obs.tracks.valid[..., -1], z, np.nan)
-
-
-def estimate_world(obs: Observation, depth_m: np.ndarray, camera: CameraModel) -> np.ndarray:
-    """World points (S, 8, 3) from the last frame's tracked pixels and fused depths (S, 8); NaN = missed."""
-    cam = deproject(camera.intrinsics, obs.tracks.uv_px[..., -1, :], depth_m)
-    return camera_to_world(obs.window.T_world_camera[-1], cam)
+    rs_depth = None
+    if config.rule == "rs-temporal":
+        if rs_filter is None:
+            raise LocalizeError("rs_filter", None, "rule 'rs-temporal' needs an RsTemporalFilter for the recording")
+        rs_depth = rs_temporal_sample(obs.window.depth_z16, obs.tracks.uv_px[..., -1, :], rs_filter,
+                                      config.sample_window_px)
+    return fuse_window(obs.tracks.uv_px, obs.tracks.consistent, obs.raw_samples_m, obs.window.T_world_camera,
+                       obs.times_s, camera, config, rs_depth)
 
 
 @dataclass(frozen=True, eq=False)
@@ -374,15 +273,13 @@ def localize_window(recording: Recording, end: int, config: LocalizeConfig = Loc
     camera = CameraModel.from_json(recording.camera)
     if detector is None:
         detector = make_detector("oracle", seed=recording_detector_seed(0, recording.ground_truth.get("seed", 0)))
-    obs = observe_window(recording, end, config.frames, detector, config.tracker, config.sample_window_px, camera,
-                         config.depth_range_m)
-    own_filter = rs_filter is None and config.rule == RS_TEMPORAL_RULE
+    obs = observe_window(recording, end, config.frames, detector, config, camera)
+    own_filter = rs_filter is None and config.rule == "rs-temporal"
     if own_filter:
         rs_filter = RsTemporalFilter(camera.intrinsics, camera.rs_temporal_config(config.rs_temporal))
     try:
-        depth = estimate_depth(obs, config.rule, config.threshold_m, camera, config.scaled_k, rs_filter,
-                               config.sample_window_px)
+        fused = estimate(obs, config, camera, rs_filter)
     finally:
         if own_filter:
             rs_filter.close()
-    return evaluate(obs, estimate_world(obs, depth, camera))
+    return evaluate(obs, fused.world)

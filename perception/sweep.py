@@ -30,10 +30,11 @@ import numpy as np
 
 from perception.data.atomic import write_bytes_atomic, write_text_atomic
 from perception.detector import Detector
-from perception.fusion import RS_TEMPORAL_RULE, RULES
-from perception.localize import (CameraModel, LocalizeError, Observation, check_depth_range, check_frames,
-                                 check_rule, check_threshold, estimate_depth, fuse_samples, make_detector,
-                                 observe_window, recording_detector_seed, slice_observation)
+from perception.fusion import RS_TEMPORAL_RULE
+from perception.localize import (CameraModel, LocalizeConfig, LocalizeError, Observation, check_depth_range,
+                                 check_frames, check_rule, check_threshold, estimate, make_detector, observe_window,
+                                 recording_detector_seed, slice_observation)
+from perception.pipeline import DEPTH_SAMPLINGS, KEYPOINT_SOURCES, PIPELINE_RULES
 from perception.metrics3d import DEFAULT_OKS_K, keypoint_errors_mm, oks, pck, shoot_scale_mm
 from perception.rs_temporal import RsTemporalConfig, RsTemporalFilter
 from perception.tracking import TrackerConfig
@@ -71,13 +72,15 @@ class SweepConfig:
 
     frames: tuple[int, ...] = (1, 3, 5, 8, 10)
     thresholds_m: tuple[float, ...] = (0.002, 0.005, 0.01, 0.02, 0.05)
-    rules: tuple[str, ...] = RULES
+    rules: tuple[str, ...] = PIPELINE_RULES
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    keypoints: str = "redetect"  # per-frame keypoints: "redetect" (detect every frame) or "track" (LK chain)
+    depth_sampling: str = "nearest-cluster"  # or "median" of the window
     detector: str = "oracle"
     pixel_noise_px: float = 1.0  # oracle
     miss_rate: float = 0.0  # oracle
     detector_seed: int = 0  # mixed with each recording's seed
-    sample_window_px: int = 1
+    sample_window_px: int = 5
     scaled_k: float = 3.0
     rs_temporal: RsTemporalConfig = field(default_factory=RsTemporalConfig)
     window_stride: int | None = None  # frames between window ends (None = the largest N: disjoint windows)
@@ -97,8 +100,16 @@ class SweepConfig:
         object.__setattr__(self, "rules", tuple(dict.fromkeys(check_rule("--rules", r) for r in self.rules)))
         if self.window_stride is not None:
             check_frames("--window-stride", self.window_stride)
+        if self.keypoints not in KEYPOINT_SOURCES:
+            raise LocalizeError("--keypoints", self.keypoints, f"choose from {' '.join(KEYPOINT_SOURCES)}")
+        if self.depth_sampling not in DEPTH_SAMPLINGS:
+            raise LocalizeError("--depth-sampling", self.depth_sampling, f"choose from {' '.join(DEPTH_SAMPLINGS)}")
         if self.depth_range_m is not None:
             object.__setattr__(self, "depth_range_m", check_depth_range("--depth-range-m", self.depth_range_m))
+        try:
+            self.localize_config()
+        except LocalizeError as exc:  # the pipeline's checks name its field, not the flag
+            raise LocalizeError(f"--{exc.field.replace('_', '-')}", exc.value, str(exc)) from None
         try:
             make_detector(self.detector, pixel_noise_px=self.pixel_noise_px, miss_rate=self.miss_rate)
         except ConfigError as exc:  # the detector's own checks name its field, not the flag
@@ -107,6 +118,15 @@ class SweepConfig:
     @property
     def max_frames(self) -> int:
         return self.frames[-1]
+
+    def localize_config(self, rule: str = "kalman", frames: int | None = None,
+                        threshold_m: float | None = None) -> LocalizeConfig:
+        """The one pipeline's setting of a (rule, N, T) row; the episode runs the same config."""
+        return LocalizeConfig(frames=frames or self.max_frames, rule=rule,
+                              threshold_m=0.0 if threshold_m is None else threshold_m, keypoints=self.keypoints,
+                              tracker=self.tracker, depth_sampling=self.depth_sampling,
+                              sample_window_px=self.sample_window_px, scaled_k=self.scaled_k,
+                              rs_temporal=self.rs_temporal, depth_range_m=self.depth_range_m)
 
     def combos(self) -> list[tuple[str, int, float | None]]:
         """(rule, N, T) of every row; T is None for the rules it does not change."""
@@ -157,22 +177,10 @@ def observe_recording(recording: Recording, config: SweepConfig, detector: Detec
                                  seed=seed)
     out = []
     for end in window_ends(len(recording), config.max_frames, config.window_stride):
-        out.append(observe_window(recording, end, config.max_frames, detector, config.tracker,
-                                  config.sample_window_px, camera, config.depth_range_m))
+        out.append(observe_window(recording, end, config.max_frames, detector, config.localize_config(), camera))
         if progress:
             progress()
     return out
-
-
-def points_world(intrinsics_uv_depth: Sequence[tuple[CameraModel, np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
-    """Concatenate world points of groups (camera, uv (I, K, 2), depth (I, K), T_world_camera (I, 4, 4))."""
-    from perception.deproject import deproject
-
-    parts = []
-    for camera, uv, depth, T in intrinsics_uv_depth:
-        p = deproject(camera.intrinsics, uv, depth)
-        parts.append(np.einsum("iab,ikb->ika", T[:, :3, :3], p) + T[:, None, :3, 3])
-    return np.concatenate(parts) if parts else np.zeros((0, NUM_KEYPOINTS, 3))
 
 
 def run_sweep(recordings: Sequence[Recording], config: SweepConfig = SweepConfig(),
@@ -201,31 +209,27 @@ def run_sweep(recordings: Sequence[Recording], config: SweepConfig = SweepConfig
     filters = {}
     try:
         for n in config.frames:
-            sliced = [(rec, cam, [slice_observation(o, n, config.tracker) for o in obs]) for rec, cam, obs in groups]
-            keep = [[_keep_scored(o) for o in obs] for _, _, obs in sliced]
-            pick = lambda f: [cat([f(o)[k] for o, k in zip(obs, ks)]) for (_, _, obs), ks in zip(sliced, keep)]  # noqa
-            samples = pick(lambda o: o.samples_m)
-            uv_last = pick(lambda o: o.tracks.uv_px[..., -1, :])
-            mean_truth = cat(pick(lambda o: o.window.keypoints_world.mean(axis=0)))
-            Ts = pick(lambda o: np.repeat(o.window.T_world_camera[-1][None], o.has_truth.shape[0], 0))
-            tracked = cat(pick(lambda o: o.tracks.valid)) & has_truth[..., None]
-            rej = cat(pick(lambda o: o.rejected)) & has_truth[..., None]
+            sliced = [(cam, [slice_observation(o, n, config.localize_config(frames=n)) for o in obs])
+                      for _, cam, obs in groups]
+            flat = [(cam, o, _keep_scored(o)) for cam, obs in sliced for o in obs]
+            mean_truth = cat([o.window.keypoints_world.mean(axis=0)[k] for _, o, k in flat])
+            tracked = cat([o.tracks.valid[k] for _, o, k in flat]) & has_truth[..., None]
+            rej = cat([o.rejected[k] for _, o, k in flat]) & has_truth[..., None]
             rejected[n] = float(rej.sum() / max(tracked.sum(), 1))
             for c, (rule, cn, t) in enumerate(combos):
                 if cn != n:
                     continue
-                if rule == RS_TEMPORAL_RULE:
-                    depth = []
-                    for (rec, cam, obs), ks in zip(sliced, keep):
+                lcfg = config.localize_config(rule, n, t)
+                parts = []
+                for cam, o, k in flat:
+                    rs = None
+                    if rule == RS_TEMPORAL_RULE:
                         key = (cam.intrinsics, cam.rs_temporal_config(config.rs_temporal))
                         if key not in filters:
                             filters[key] = RsTemporalFilter(cam.intrinsics, key[1])
-                        depth.append(cat([estimate_depth(o, rule, 0.0, cam, config.scaled_k, filters[key],
-                                                         config.sample_window_px)[k] for o, k in zip(obs, ks)]))
-                else:
-                    depth = [fuse_samples(s, rule, 0.0 if t is None else t, cam, config.scaled_k)
-                             for s, (_, cam, _) in zip(samples, sliced)]
-                est[c] = points_world([(cam, u, d, T) for (_, cam, _), u, d, T in zip(sliced, uv_last, depth, Ts)])
+                        rs = filters[key]
+                    parts.append(estimate(o, lcfg, cam, rs).world[k])
+                est[c] = cat(parts)
                 err_mean[c] = keypoint_errors_mm(est[c] * 1000.0, mean_truth * 1000.0)
                 if progress:
                     progress()

@@ -167,19 +167,7 @@ def track_lk(frames_rgb: Sequence[np.ndarray], keypoints0_px: np.ndarray,
     """Track keypoints (..., 2) of frame 0 through the frames with pyramidal LK and a forward-backward check."""
     grays = _grays(frames_rgb)
     kp = _points(keypoints0_px)
-    lk = dict(winSize=(config.win_size_px, config.win_size_px), maxLevel=config.max_level,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, config.lk_max_iter, config.lk_eps_px))
-
-    def step(t: int, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One forward LK step from frame t-1 to t, checked by tracking back."""
-        p0 = p.astype(np.float32).reshape(-1, 1, 2)
-        p1, st1, _ = cv2.calcOpticalFlowPyrLK(grays[t - 1], grays[t], p0, None, **lk)
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(grays[t], grays[t - 1], p1, None, **lk)
-        fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=-1)
-        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb <= config.fb_max_px)
-        return p1.reshape(-1, 2).astype(float), ok
-
-    return _result(*_chain(grays, kp, step), config)
+    return _result(*_chain(grays, kp, lambda t, p: lk_step(grays[t - 1], grays[t], p, config)), config)
 
 
 def flow_from_matches(points_px: np.ndarray, matches0_px: np.ndarray, matches1_px: np.ndarray,
@@ -291,6 +279,67 @@ def associate_detections(keypoints0_px: np.ndarray, detections: Sequence[Any],
         ref[seen] = uv[:, :, t][seen]
     valid = np.isfinite(uv).all(axis=-1)
     return _result(uv, valid, config)
+
+
+SOURCE_NONE, SOURCE_DETECTED, SOURCE_BRIDGED = 0, 1, 2  # where a followed keypoint's pixel came from
+
+
+def lk_step(gray0: np.ndarray, gray1: np.ndarray, points_px: np.ndarray,
+            config: TrackerConfig = TrackerConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """One pyramidal LK step of points (P, 2) from gray0 to gray1, checked by tracking back: (moved, ok)."""
+    lk = dict(winSize=(config.win_size_px, config.win_size_px), maxLevel=config.max_level,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, config.lk_max_iter, config.lk_eps_px))
+    p0 = np.asarray(points_px, float).astype(np.float32).reshape(-1, 1, 2)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(gray0, gray1, p0, None, **lk)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(gray1, gray0, p1, None, **lk)
+    fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=-1)
+    ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb <= config.fb_max_px)
+    return p1.reshape(-1, 2).astype(float), ok
+
+
+def follow(frames_rgb: Sequence[np.ndarray], keypoints0_px: np.ndarray, detections: Sequence[Any],
+           config: TrackerConfig = TrackerConfig()) -> tuple[TrackResult, np.ndarray]:
+    """Keypoints of shoots (S, 8, 2) at frame 0 refreshed in every frame by that frame's detections.
+
+    In frame t each shoot takes the detection nearest (mean keypoint distance, Hungarian, gated at
+    ``associate_max_px``) to its pixels in frame t-1; a keypoint the matched detection lacks, or of
+    a shoot no detection matched, is bridged by one LK step from frame t-1. A lost keypoint comes
+    back as soon as a detection reports it again, so one bad frame never loses the rest of the window.
+    Returns the tracks and the source (S, 8, N): SOURCE_DETECTED, SOURCE_BRIDGED or SOURCE_NONE.
+    """
+    grays = _grays(frames_rgb)
+    kp = _points(keypoints0_px)
+    if kp.ndim != 3 or kp.shape[1] != NUM_KEYPOINTS:
+        raise TrackerError("keypoints0_px", f"shape {kp.shape}", f"follow needs shoots (S, {NUM_KEYPOINTS}, 2)")
+    if len(detections) != len(grays):
+        raise TrackerError("detections", len(detections), f"needs one entry per frame ({len(grays)})")
+    s, n = kp.shape[0], len(grays)
+    uv = np.full((s, NUM_KEYPOINTS, n, 2), np.nan)
+    source = np.zeros((s, NUM_KEYPOINTS, n), np.int8)
+    first = _inside(kp, grays[0].shape)
+    uv[first, 0] = kp[first]
+    source[first, 0] = SOURCE_DETECTED
+    ref = np.where(first[..., None], kp, np.nan)  # last known pixel of every keypoint
+    for t in range(1, n):
+        det = _detections_array(detections[t])
+        if len(det) and s:
+            cost = mean_keypoint_distance(ref, det)
+            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, UNMATCHED_COST))
+            for r, c in zip(rows, cols):
+                if cost[r, c] <= config.associate_max_px:
+                    found = _inside(det[c], grays[t].shape)
+                    uv[r, found, t] = det[c][found]
+                    source[r, found, t] = SOURCE_DETECTED
+        gap = ~np.isfinite(uv[:, :, t]).all(axis=-1) & np.isfinite(uv[:, :, t - 1]).all(axis=-1)
+        if gap.any():
+            moved, ok = lk_step(grays[t - 1], grays[t], uv[:, :, t - 1][gap], config)
+            ok &= _inside(moved, grays[t].shape)
+            idx = np.argwhere(gap)[ok]
+            uv[idx[:, 0], idx[:, 1], t] = moved[ok]
+            source[idx[:, 0], idx[:, 1], t] = SOURCE_BRIDGED
+        seen = np.isfinite(uv[:, :, t]).all(axis=-1)
+        ref[seen] = uv[:, :, t][seen]
+    return _result(uv, np.isfinite(uv).all(axis=-1), config), source
 
 
 def track(frames_rgb: Sequence[np.ndarray], keypoints0_px: np.ndarray, config: TrackerConfig = TrackerConfig(),

@@ -7,7 +7,7 @@ import pytest
 
 from harvest.cli import main
 from harvest.commands.sweep import SeedRecordingSpec, parse_seeds
-from perception.fusion import RULES
+from perception.pipeline import PIPELINE_RULES as RULES
 from perception.localize import LocalizeError
 from perception.sweep import (CSV_COLUMNS, FIGURES, SweepConfig, SweepResult, best_per_rule, per_keypoint_oks,
                               rank_error_mm, run_sweep, summarize, window_ends)
@@ -66,11 +66,11 @@ def test_sweep_fusion_is_the_same_as_per_window_localization(swept):
     from perception.localize import LocalizeConfig, localize_window, make_detector, recording_detector_seed
 
     rec = Recording.open(sorted((swept / "cache").iterdir())[0])
-    config = SweepConfig(frames=(FRAMES,), thresholds_m=(0.01,), rules=("adaptive", "rs-temporal"),
+    config = SweepConfig(frames=(FRAMES,), thresholds_m=(0.01,), rules=("adaptive", "rs-temporal", "kalman"),
                          depth_range_m=None)
     result = run_sweep([rec], config)
     det = make_detector(seed=recording_detector_seed(0, rec.ground_truth["seed"]))
-    for rule in ("adaptive", "rs-temporal"):
+    for rule in ("adaptive", "rs-temporal", "kalman"):
         single = localize_window(rec, FRAMES - 1, LocalizeConfig(frames=FRAMES, rule=rule), det)
         keep = single.has_truth.any(axis=-1)
         np.testing.assert_allclose(result.errors_mm[result.combo_index(rule, FRAMES, 0.01)],

@@ -19,7 +19,8 @@ FLAGS_HELP = {
                 "(ground truth + 1 px noise: perception out of the loop)",
     "frames": "N, frames captured per target at the camera rate (90 Hz by default) and fused (default 10)",
     "threshold_m": "T, the adaptive fusion threshold on the depth std in metres (default 0.01)",
-    "fusion": "depth fusion rule (default adaptive)",
+    "fusion": "fusion rule (default kalman: every frame deprojected and fused in 3-D by a motion model; adaptive "
+              "is the paper's depth rule)",
     "targets": "K, number of shoots to attempt before the episode ends (default 10)",
     "time_budget_s": "simulated seconds after which no new target is started (default 120)",
     "standoff_m": "camera distance to the shoot at the observation pose in metres (default 0.35)",
@@ -32,7 +33,7 @@ FLAGS_HELP = {
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the `episode` subcommand."""
-    from perception.fusion import RULES
+    from perception.pipeline import PIPELINE_RULES as RULES
 
     p = sub.add_parser("episode", help="run one closed-loop harvest episode (the main job)",
                        description="Survey the canopy with the wrist camera, then per target: observe at a standoff, "
@@ -45,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--detector", default=None, help=FLAGS_HELP["detector"])
     p.add_argument("--frames", type=int, default=10, metavar="N", help=FLAGS_HELP["frames"])
     p.add_argument("--threshold-m", type=float, default=0.01, metavar="T", help=FLAGS_HELP["threshold_m"])
-    p.add_argument("--fusion", default="adaptive", metavar="RULE",
+    p.add_argument("--fusion", default="kalman", metavar="RULE",
                    help=FLAGS_HELP["fusion"] + f"; one of {', '.join(RULES)}")
     p.add_argument("--targets", type=int, default=10, metavar="K", help=FLAGS_HELP["targets"])
     p.add_argument("--time-budget-s", type=float, default=120.0, metavar="S", help=FLAGS_HELP["time_budget_s"])
@@ -61,8 +62,8 @@ def build_episode_config(args: argparse.Namespace):
     from harvest.commands.scene import build_config
     from harvest.detectors import resolve_detector
     from harvest.episode import EpisodeConfig
-    from harvest.localization import LocalizationConfig
-    from perception.fusion import RULES
+    from perception.pipeline import PIPELINE_RULES as RULES
+    from perception.pipeline import LocalizeConfig
 
     detector = resolve_detector(args.detector)
     if args.fusion not in RULES:
@@ -85,7 +86,7 @@ def build_episode_config(args: argparse.Namespace):
         if exc.field in ("--seed", "--wind-speed", "config"):
             raise
         raise ConfigError("--config", f"{args.config}: {exc.field}", str(exc)) from None
-    loc = LocalizationConfig(frames=args.frames, threshold_m=args.threshold_m, rule=args.fusion)
+    loc = LocalizeConfig(frames=args.frames, threshold_m=args.threshold_m, rule=args.fusion)
     return EpisodeConfig(scene=scene, detector=detector, localization=loc, targets=args.targets,
                          time_budget_s=args.time_budget_s, standoff_m=args.standoff_m,
                          cut_tolerance_m=args.tolerance_m, localization_tolerance_m=args.tolerance_m)

@@ -137,8 +137,8 @@ def parse_seeds(text: str) -> list[int]:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the `sweep` subcommand."""
-    from perception.fusion import RULES
     from perception.localize import DETECTORS
+    from perception.pipeline import PIPELINE_RULES as RULES
 
     p = sub.add_parser("sweep", help="tune the depth-fusion window N and threshold T on recorded frames",
                        description="Score every (rule, N, T) on identical frames of recordings (or of seeds "
@@ -162,7 +162,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--detector", default="oracle", help=f"detector ({' '.join(DETECTORS)}; default oracle)")
     p.add_argument("--pixel-noise-px", type=float, default=1.0, help="oracle keypoint noise std, px (default 1)")
     p.add_argument("--miss-rate", type=float, default=0.0, help="oracle shoot miss rate (default 0)")
-    p.add_argument("--tracker", default="lk", help="lk (default), redetect or loftr")
+    p.add_argument("--tracker", default="lk", help="LK settings' method for --keypoints track: lk (default), "
+                                                   "redetect or loftr")
+    p.add_argument("--keypoints", default="redetect",
+                   help="per-frame keypoints: redetect (detect in every frame, LK bridges gaps; default) or track "
+                        "(detect at the first frame and track, as before issue 11)")
+    p.add_argument("--depth-sampling", default="nearest-cluster",
+                   help="depth per keypoint and frame: nearest-cluster (nearest surface in the window; default) or "
+                        "median (of the window)")
+    p.add_argument("--sample-window-px", type=int, default=5, metavar="W",
+                   help="odd side of the depth window around each keypoint, px (default 5; 1 = the paper's pixel)")
     p.add_argument("--depth-range-m", type=float, nargs=2, default=(0.3, 0.6), metavar=("LO", "HI"),
                    help="score keypoints whose true depth is in this range, m (default 0.3 0.6)")
     p.add_argument("--all-depths", action="store_true", help="score keypoints at any depth")
@@ -181,7 +190,8 @@ def sweep_config(args: argparse.Namespace):
     except TrackerError as exc:
         raise ConfigError("--tracker", args.tracker, str(exc)) from None
     return SweepConfig(frames=tuple(args.frames), thresholds_m=tuple(args.thresholds), rules=tuple(args.rules),
-                       tracker=tracker, detector=args.detector, pixel_noise_px=args.pixel_noise_px,
+                       tracker=tracker, keypoints=args.keypoints, depth_sampling=args.depth_sampling,
+                       sample_window_px=args.sample_window_px, detector=args.detector, pixel_noise_px=args.pixel_noise_px,
                        miss_rate=args.miss_rate, window_stride=args.window_stride,
                        depth_range_m=None if args.all_depths else tuple(args.depth_range_m))
 
