@@ -157,3 +157,36 @@ def test_full_recall_ap50_matches_pycocotools_integration() -> None:
     n = int(tp.sum())
     ours = ap_per_class(np.repeat(tp[:, None], 10, 1), conf, np.zeros(60), np.zeros(n)).map50
     assert ours == pytest.approx(coco_style_ap(tp, conf, n), abs=0.015)
+
+
+def test_pick_errors_on_matched_shoots_hand_built() -> None:
+    from perception.train.metrics import PickStats
+    from sim.keypoints import PICK_INDEX
+
+    def det(box, score, pick_xy, pick_conf):
+        kp = np.zeros((8, 3))
+        kp[PICK_INDEX] = [*pick_xy, pick_conf]
+        return np.concatenate([box, [score, 0.0], kp.ravel()])
+
+    gt_boxes = np.array([[0, 0, 40, 40], [100, 100, 120, 140], [200, 0, 260, 60]], dtype=float)
+    gt_kpts = np.zeros((3, 8, 3))
+    gt_kpts[0, PICK_INDEX] = [20, 30, 2]
+    gt_kpts[1, PICK_INDEX] = [110, 130, 1]
+    gt_kpts[2, PICK_INDEX] = [0, 0, 0]  # pick not labelled: not scored
+    dets = np.array([
+        det([1, 1, 41, 41], 0.9, (23, 34), 0.8),        # GT 0: error 5, reported
+        det([0, 0, 30, 30], 0.8, (20, 30), 0.9),        # also GT 0 (IoU 0.56 < 0.91): the pair goes to the one above
+        det([100, 101, 120, 141], 0.3, (110, 131.5), 0.2),  # GT 1: error 1.5, not reported (conf < 0.5)
+        det([200, 0, 260, 60], 0.9, (0, 0), 0.9),       # GT 2: matched, but its pick is unlabelled
+        det([100, 100, 120, 140], 0.1, (110, 130), 0.9),  # below the score threshold: ignored
+    ])
+    stats = PickStats()
+    stats.add(dets, gt_boxes, gt_kpts)
+    stats.add(np.zeros((0, 30)), gt_boxes[:1], gt_kpts[:1])  # a missed shoot counts in the matched share only
+    out = stats.compute()
+    assert out["pick_n"] == 2 and out["pick_matched"] == pytest.approx(2 / 3, abs=1e-4)
+    assert out["pick_px_median"] == pytest.approx(3.25)
+    assert out["pick_px_p90"] == pytest.approx(1.5 + 0.9 * 3.5)
+    assert out["pick_reported"] == pytest.approx(0.5)
+    assert out["pick_n[32-64]"] == 1 and out["pick_px_median[32-64]"] == pytest.approx(5.0)  # side 40 px
+    assert out["pick_n[16-32]"] == 1 and out["pick_px_median[16-32]"] == pytest.approx(1.5)  # side sqrt(800)

@@ -60,30 +60,49 @@ def transform_instance(
 
     Keypoints that leave the window get visibility 0 and coordinates (0, 0); the box is the
     bounding box of its transformed corners, clipped to the window; `permutation` reorders
-    keypoints (a mirror maps keypoint i to FLIP_IDX[i]).
+    keypoints (a mirror maps keypoint i to FLIP_IDX[i]). The area is kept (scaled by the
+    matrix's determinant) unless the box was clipped. A box narrower than box_filter's minimum
+    side, or clipped to less than its minimum kept fraction of the area, is dropped.
     """
-    kpts = apply_matrix(inst.keypoints, matrix)
-    vis = inst.visibility.copy()
+    moved = transform_in_window((inst,), matrix, window, box_filter, permutation)
+    return moved[0] if moved else None
+
+
+def transform_in_window(
+    instances: tuple[Instance, ...],
+    matrix: np.ndarray,
+    window: tuple[float, float, float, float],
+    box_filter: BoxFilter,
+    permutation: tuple[int, ...] | None = None,
+) -> tuple[Instance, ...]:
+    """`transform_instance` applied to every instance at once (the same arithmetic, vectorised); degenerate ones dropped."""
+    if not instances:
+        return ()
+    n = len(instances)
+    kpts = apply_matrix(np.concatenate([i.keypoints for i in instances]), matrix).reshape(n, -1, 2)
+    vis = np.stack([i.visibility for i in instances]).copy()
     if permutation is not None:
-        kpts, vis = kpts[list(permutation)], vis[list(permutation)]
+        kpts, vis = kpts[:, list(permutation)], vis[:, list(permutation)]
     wx0, wy0, wx1, wy1 = window
-    inside = (kpts[:, 0] >= wx0) & (kpts[:, 0] <= wx1) & (kpts[:, 1] >= wy0) & (kpts[:, 1] <= wy1)
+    inside = (kpts[..., 0] >= wx0) & (kpts[..., 0] <= wx1) & (kpts[..., 1] >= wy0) & (kpts[..., 1] <= wy1)
     vis[~inside] = 0
     kpts[~inside] = 0.0
-    corners = apply_matrix(box_corners(inst.bbox_xyxy), matrix)
-    raw = np.concatenate([corners.min(axis=0), corners.max(axis=0)])
-    box = np.array([max(raw[0], wx0), max(raw[1], wy0), min(raw[2], wx1), min(raw[3], wy1)])
-    side_w, side_h = box[2] - box[0], box[3] - box[1]
-    if side_w < box_filter.min_box_side_px or side_h < box_filter.min_box_side_px:
-        return None
-    raw_area = (raw[2] - raw[0]) * (raw[3] - raw[1])
-    clipped = not np.allclose(box, raw)
-    if clipped and side_w * side_h < box_filter.min_area_kept_fraction * raw_area:
-        return None
-    area = None
-    if inst.area_px is not None and not clipped:
-        area = inst.area_px * abs(float(np.linalg.det(matrix[:2, :2])))
-    return Instance(box, kpts, vis, area)
+    corners = apply_matrix(np.concatenate([box_corners(i.bbox_xyxy) for i in instances]), matrix).reshape(n, 4, 2)
+    raw = np.concatenate([corners.min(axis=1), corners.max(axis=1)], axis=1)
+    box = np.stack([np.maximum(raw[:, 0], wx0), np.maximum(raw[:, 1], wy0),
+                    np.minimum(raw[:, 2], wx1), np.minimum(raw[:, 3], wy1)], axis=1)
+    side_w, side_h = box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]
+    keep = (side_w >= box_filter.min_box_side_px) & (side_h >= box_filter.min_box_side_px)
+    raw_area = (raw[:, 2] - raw[:, 0]) * (raw[:, 3] - raw[:, 1])
+    clipped = ~np.isclose(box, raw).all(axis=1)
+    keep &= ~(clipped & (side_w * side_h < box_filter.min_area_kept_fraction * raw_area))
+    det = abs(float(np.linalg.det(matrix[:2, :2])))
+    out = []
+    for k in np.flatnonzero(keep):
+        area = instances[k].area_px
+        area = area * det if area is not None and not clipped[k] else None
+        out.append(Instance(box[k], kpts[k], vis[k], area))
+    return tuple(out)
 
 
 def transform_instances(
@@ -95,9 +114,7 @@ def transform_instances(
     permutation: tuple[int, ...] | None = None,
 ) -> tuple[Instance, ...]:
     """Move every instance into a width x height image through `matrix`, dropping degenerate ones."""
-    window = image_extent(width, height)
-    moved = (transform_instance(i, matrix, window, box_filter, permutation) for i in instances)
-    return tuple(i for i in moved if i is not None)
+    return transform_in_window(instances, matrix, image_extent(width, height), box_filter, permutation)
 
 
 def warp_sample(sample: Sample, matrix: np.ndarray, box_filter: BoxFilter,
@@ -197,7 +214,5 @@ def mosaic_samples(samples: tuple[Sample, Sample, Sample, Sample], cx: int, cy: 
             continue
         canvas[y0:y1, x0:x1] = s.image[y0 - dy : y1 - dy, x0 - dx : x1 - dx]
         window = (x0 - 0.5, y0 - 0.5, x1 - 0.5, y1 - 0.5)
-        shift = translation(dx, dy)
-        moved = (transform_instance(i, shift, window, box_filter) for i in s.instances)
-        instances.extend(i for i in moved if i is not None)
+        instances.extend(transform_in_window(s.instances, translation(dx, dy), window, box_filter))
     return Sample(canvas, tuple(instances), samples[0].file_name)

@@ -173,6 +173,70 @@ class PoseStats:
         return {**{k: out[k] for k in METRIC_KEYS}, "labels": out["labels"], "detections": out["detections"]}
 
 
+PICK_CONF = 0.25  # the detector's default score threshold (perception.ecs_tea_detector)
+PICK_KPT_CONF = 0.5  # the detector reports a keypoint at or above this confidence
+PICK_IOU = 0.5
+SIDE_BINS_PX = (16, 32, 64, 128)  # box side sqrt(w h) in original pixels, as the model card's recall table
+
+
+def greedy_pairs(iou: np.ndarray, threshold: float) -> list[tuple[int, int]]:
+    """(label, detection) pairs with IoU >= threshold, best IoU first, each label and detection used once."""
+    rows, cols = np.nonzero(iou >= threshold)
+    order = np.argsort(-iou[rows, cols], kind="stable")
+    used_l, used_d, pairs = set(), set(), []
+    for k in order:
+        g, d = int(rows[k]), int(cols[k])
+        if g not in used_l and d not in used_d:
+            used_l.add(g), used_d.add(d)
+            pairs.append((g, d))
+    return pairs
+
+
+@dataclass
+class PickStats:
+    """Pick-point error in original pixels on matched shoots: each GT shoot whose pick keypoint is labelled (v != 0)
+    and that a detection with score >= PICK_CONF matches at box IoU >= 0.5 (greedy, best IoU first)."""
+
+    errors: list = field(default_factory=list)
+    sides: list = field(default_factory=list)
+    reported: list = field(default_factory=list)
+    labelled: int = 0
+
+    def add(self, det: np.ndarray, gt_boxes: np.ndarray, gt_kpts: np.ndarray) -> None:
+        """One image, the same arrays as PoseStats.add."""
+        from sim.keypoints import PICK_INDEX
+
+        det = np.asarray(det, dtype=np.float64).reshape(-1, 6 + 3 * NUM_KEYPOINTS)
+        det = det[det[:, 4] >= PICK_CONF]
+        gt_boxes = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
+        gt_kpts = np.asarray(gt_kpts, dtype=np.float64).reshape(-1, NUM_KEYPOINTS, 3)
+        has_pick = gt_kpts[:, PICK_INDEX, 2] != 0
+        self.labelled += int(has_pick.sum())
+        if not len(det) or not has_pick.any():
+            return
+        kp = det[:, 6:].reshape(-1, NUM_KEYPOINTS, 3)[:, PICK_INDEX]
+        for g, d in greedy_pairs(box_iou_np(gt_boxes, det[:, :4]), PICK_IOU):
+            if has_pick[g]:
+                self.errors.append(float(np.linalg.norm(kp[d, :2] - gt_kpts[g, PICK_INDEX, :2])))
+                self.sides.append(float(np.sqrt(np.prod(gt_boxes[g, 2:] - gt_boxes[g, :2]))))
+                self.reported.append(bool(kp[d, 2] >= PICK_KPT_CONF))
+
+    def compute(self) -> dict:
+        """pick_n (matched), pick_matched (share of labelled picks), median / p90 error, share reported, per side bin."""
+        e, sides = np.asarray(self.errors), np.asarray(self.sides)
+        out = {"pick_n": int(len(e)), "pick_matched": round(len(e) / max(self.labelled, 1), 4),
+               "pick_px_median": float(np.median(e)) if len(e) else float("nan"),
+               "pick_px_p90": float(np.percentile(e, 90)) if len(e) else float("nan"),
+               "pick_reported": float(np.mean(self.reported)) if len(e) else float("nan")}
+        edges = (*SIDE_BINS_PX, np.inf)
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = (sides >= lo) & (sides < hi)
+            name = f"{lo}-{hi}" if np.isfinite(hi) else f">={lo}"
+            out[f"pick_px_median[{name}]"] = float(np.median(e[sel])) if sel.any() else float("nan")
+            out[f"pick_n[{name}]"] = int(sel.sum())
+        return out
+
+
 def fitness(metrics: dict) -> float:
     """Ultralytics' pose fitness: sum over B and K of 0.1 mAP50 + 0.9 mAP50-95."""
     return sum(0.1 * metrics[f"mAP50({t})"] + 0.9 * metrics[f"mAP50-95({t})"] for t in ("B", "K"))

@@ -16,7 +16,7 @@ import torch
 
 from perception.model import count_flops, count_params
 from perception.train.dataset import PoseDataset, to_tensor
-from perception.train.metrics import METRIC_KEYS, PoseStats
+from perception.train.metrics import METRIC_KEYS, PickStats, PoseStats
 from perception.train.predict import postprocess
 from perception.train.weights import load_model
 
@@ -34,20 +34,23 @@ def gt_arrays(sample) -> tuple[np.ndarray, np.ndarray]:
 @torch.no_grad()
 def evaluate(model: torch.nn.Module, dataset: PoseDataset, batch_size: int = 16, conf: float = VAL_CONF,
              iou: float = VAL_IOU, device: str | torch.device = "cpu", half: bool = False) -> dict:
-    """The 8 metrics (METRIC_KEYS) of `model` (eval mode is set) on an unaugmented dataset, in original pixels."""
+    """The 8 metrics (METRIC_KEYS) of `model` (eval mode is set) on an unaugmented dataset, in original pixels,
+    and the pick keypoint's pixel error on matched shoots (PickStats: pick_px_median, pick_px_p90, ...)."""
     was_training = model.training
     model.eval()
-    stats = PoseStats()
+    stats, picks = PoseStats(), PickStats()
     try:
         for images, _, metas in dataset.val_batches(batch_size):
             x = images.to(device)
             with torch.autocast("cuda", enabled=half and x.is_cuda):
                 pred = model(x)
             for rows, meta in zip(postprocess(pred.float(), [m.letterbox for m in metas], conf, iou), metas):
-                stats.add(rows, *gt_arrays(meta.sample))
+                gt = gt_arrays(meta.sample)
+                stats.add(rows, *gt)
+                picks.add(rows, *gt)
     finally:
         model.train(was_training)
-    return stats.compute()
+    return {**stats.compute(), **picks.compute()}
 
 
 @torch.no_grad()
@@ -102,4 +105,9 @@ def format_metrics(report: dict) -> str:
     tail = (f"images {report.get('images')}  labels {report.get('labels')}  params {report.get('params'):,}  "
             f"GFLOPs@640 {report.get('GFLOPs@640')}  latency {report.get('latency_ms')} ms "
             f"({report.get('device')}, input {report.get('input_shape')})")
-    return f"{head}\n{vals}\n{tail}"
+    pick = ""
+    if "pick_px_median" in report:
+        pick = (f"\npick keypoint error on {report['pick_n']} matched shoots ({100 * report['pick_matched']:.0f} % of the "
+                f"labelled picks; score >= 0.25, box IoU >= 0.5), original pixels: median {report['pick_px_median']:.2f}, "
+                f"p90 {report['pick_px_p90']:.2f}; reported (conf >= 0.5) {100 * report['pick_reported']:.0f} %")
+    return f"{head}\n{vals}\n{tail}{pick}"
