@@ -172,6 +172,34 @@ class ArmController:
             self.tick(q, (q - q_prev) * cfg.control_hz)
         return n / cfg.control_hz
 
+    def move_tracking(self, goal: Callable[[], np.ndarray], axis: np.ndarray, up: np.ndarray | None = None,
+                      speed_m_s: float | None = None, hold_max_s: float = 0.0,
+                      window_m: float = 0.0) -> float:
+        """A straight cutter approach to a moving goal: `goal()` is asked every tick (it may capture frames
+        and re-localize) and the min-jerk path from the start is re-aimed at its answer; after the path's
+        duration the cutter keeps following the goal until it is within `window_m` of the cutter (the
+        blade window) or `hold_max_s` passes. Returns the time taken."""
+        cfg = self.config
+        speed = speed_m_s or cfg.approach_speed_m_s
+        with self.timer.stage("ik"):
+            p0, _ = self.ik.site_pose(self.q_cmd, CUTTER_SITE)
+        target = np.asarray(goal(), float)
+        n = max(1, int(math.ceil(max(cfg.min_move_s, 1.875 * float(np.linalg.norm(target - p0)) / speed)
+                                 * cfg.control_hz)))
+        n_hold = int(round(hold_max_s * cfg.control_hz))
+        q = self.q_cmd.copy()
+        for k in range(1, n + n_hold + 1):
+            if k > 1:
+                target = np.asarray(goal(), float)
+            if k > n and float(np.linalg.norm(self.cutter_pos() - target)) <= window_m:
+                return (k - 1) / cfg.control_hz
+            q_prev = q
+            with self.timer.stage("ik"):
+                q = self.ik.iterate(q, p0 + min_jerk(min(k, n) / n) * (target - p0), axis, CUTTER_SITE,
+                                    cfg.ik_iters_per_tick, up=up)
+            self.tick(q, (q - q_prev) * cfg.control_hz)
+        return (n + n_hold) / cfg.control_hz
+
     def settle(self, max_s: float | None = None) -> float:
         """Hold until every joint is slow and at its command (or max_s passes); returns the time taken."""
         cfg = self.config

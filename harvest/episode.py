@@ -39,7 +39,7 @@ from harvest.survey import Candidate, merge_candidates
 from harvest.timing import StageTimer
 from perception.deproject import Intrinsics
 from perception.pipeline import (CameraModel, Localization, LocalizeConfig, Status, TargetLocalizer,
-                                 single_frame_world)
+                                 predict_position, single_frame_world)
 from perception.metrics3d import keypoint_errors_mm
 from sim import validate as V
 from sim.arm import CAMERA_SITE
@@ -49,6 +49,9 @@ from sim.scene import Frame, Scene, SceneConfig
 
 DEFAULT_SURVEY_POINTS_M: tuple[tuple[float, float, float], ...] = (
     (0.65, -0.22, 1.55), (0.65, 0.22, 1.55), (0.65, 0.22, 1.95), (0.65, -0.22, 1.95))
+
+
+APPROACHES: tuple[str, ...] = ("open-loop", "servo")
 
 
 class State(enum.Enum):
@@ -83,6 +86,13 @@ class EpisodeConfig:
     survey_standoff_m: float = 0.55
     obstacle_radius_m: float = 0.35  # branch copies within this distance of the target enter the IK
     obstacle_exclusion_m: float = 0.03  # ... except those this close to the pick point (the blades must reach it)
+    approach: str = "open-loop"  # "servo": observe from the pre-cut pose, camera in the loop through the approach
+    servo_precut_offset_m: float = 0.12  # servo: pre-cut (and observation) distance; the camera then sees the
+    # pick point at about 0.22 m, beyond the D435i's minimum depth range
+    servo_latency_s: float = 0.0  # servo: how far ahead of the last fused state the pick point is predicted by the
+    # damped constant-velocity model (0: the latest fused point; extrapolating sway hurt in the CI scene at 5 m/s)
+    servo_window_m: float = 0.004  # servo: the cut triggers once the predicted pick point is this close ...
+    servo_hold_max_s: float = 0.2  # ... or this long after the approach path ends
     reacquire_gate_m: float = 0.025  # re-acquisition gate around the survey's pick point in still air ...
     reacquire_gate_per_wind2_m: float = 0.0025  # ... plus this times the squared wind speed (drag, so sway, ~ U^2)
     ik: IKConfig = field(default_factory=IKConfig)
@@ -99,6 +109,12 @@ class EpisodeConfig:
         V.non_negative("oracle_pixel_noise_px", self.oracle_pixel_noise_px)
         V.positive("survey_standoff_m", self.survey_standoff_m)
         V.positive("reacquire_gate_m", self.reacquire_gate_m)
+        if self.approach not in APPROACHES:
+            raise V.ConfigError("approach", self.approach, f"choose from {' '.join(APPROACHES)}")
+        V.positive("servo_precut_offset_m", self.servo_precut_offset_m)
+        V.non_negative("servo_latency_s", self.servo_latency_s)
+        V.non_negative("servo_window_m", self.servo_window_m)
+        V.non_negative("servo_hold_max_s", self.servo_hold_max_s)
         V.non_negative("reacquire_gate_per_wind2_m", self.reacquire_gate_per_wind2_m)
         if not self.survey_points_m:
             raise V.ConfigError("survey_points_m", self.survey_points_m, "needs at least one aim point")
@@ -320,9 +336,43 @@ class Episode:
             if not pre.converged:
                 return None
             cut = self.ik.solve(pick, axis, q0=pre.q, up=up, rng=rng)
-        if not cut.converged:
-            return None
-        return {"axis": axis, "up": up, "q_obs": obs.q, "q_pre": pre.q, "q_cut": cut.q}
+            if not cut.converged:
+                return None
+            plan = {"axis": axis, "up": up, "q_obs": obs.q, "q_pre": pre.q, "q_cut": cut.q}
+            if cfg.approach == "servo":  # observe from the servo's pre-cut pose instead of a separate transfer
+                view = self.ik.solve(pick - cfg.servo_precut_offset_m * axis, axis, q0=pre.q, up=up, rng=rng)
+                if not view.converged:
+                    return None
+                plan["q_obs"] = plan["q_pre"] = view.q
+        return plan
+
+    def _servo_goal(self, loc: Localization, frames: list[Frame], pick: np.ndarray) -> Callable[[], np.ndarray]:
+        """The goal the servoed approach asks every control tick: while the pick point is beyond the camera's
+        minimum depth range, a new frame per tick re-fuses the last N frames (the same pipeline, the target
+        re-acquired in a tight gate); the goal is the latest fused pick point, predicted `servo_latency_s` ahead."""
+        cfg = self.config
+        lc = cfg.localization
+        state = {"p": pick.copy(), "v": np.nan_to_num(loc.velocity_world[PICK_INDEX])}
+        window = list(frames[-lc.frames:])
+        min_z = cfg.scene.camera.min_z_m + 0.01
+
+        def goal() -> np.ndarray:
+            T = window[-1].T_world_camera
+            if float((state["p"] - T[:3, 3]) @ T[:3, 2]) > min_z:
+                window.append(self.capture())
+                del window[0]
+                first = self.frame_index - len(window) + 1
+                new = self.localizer.localize(
+                    [f.rgb for f in window], np.stack([f.depth_z16 for f in window]),
+                    np.stack([f.T_world_camera for f in window]), np.array([f.t for f in window]),
+                    [self.context(f, first + i) for i, f in enumerate(window)], state["p"], 0.01)
+                p = new.keypoints_world[PICK_INDEX]
+                if np.isfinite(p).all() and np.linalg.norm(p - state["p"]) < self.reacquire_gate_m():
+                    state.update(p=p, v=np.nan_to_num(new.velocity_world[PICK_INDEX]))
+            self._servo_pick = predict_position(state["p"], state["v"], cfg.servo_latency_s, lc)
+            return self._servo_pick
+
+        return goal
 
     def _unreachable_note(self, truth: np.ndarray) -> str:
         """Why no plan reaches the fused point: the true point out of reach too (the scorer's check, own IK
@@ -407,11 +457,17 @@ class Episode:
         if gi is not None:
             self.controller.ignore_geoms[:] = sc.geom_shoot == gi
         self._set_state(State.PRECUT)
-        self.controller.move_joints(plan["q_pre"])
-        self.controller.settle()
-        self._set_state(State.APPROACH)
-        self.controller.move_linear(pick, plan["axis"], up=plan["up"])
-        self.controller.settle()
+        if cfg.approach == "servo":  # already at the pre-cut pose the frames came from: no transfer
+            self._set_state(State.APPROACH)
+            self.controller.move_tracking(self._servo_goal(loc, frames, pick), plan["axis"], up=plan["up"],
+                                          hold_max_s=cfg.servo_hold_max_s, window_m=cfg.servo_window_m)
+            pick = self._servo_pick
+        else:
+            self.controller.move_joints(plan["q_pre"])
+            self.controller.settle()
+            self._set_state(State.APPROACH)
+            self.controller.move_linear(pick, plan["axis"], up=plan["up"])
+            self.controller.settle()
         self._set_state(State.CUT)
         res.cut_attempted = True
         res.contacts = self.controller.contact_events - contacts0

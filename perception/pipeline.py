@@ -554,11 +554,23 @@ class TargetLocalizer:
         self.pick_index = pick_index
         self.rs_filter = rs_filter
         self.stage = stage or (lambda name: contextlib.nullcontext())
+        self._cache: dict[Any, list[Detection]] = {}
 
     def detect(self, rgb: np.ndarray, context: Mapping[str, Any] | None) -> list[Detection]:
-        """Detector output of one frame (``context``: per-frame extras, e.g. the oracle's ground truth)."""
+        """Detector output of one frame (``context``: per-frame extras, e.g. the oracle's ground truth).
+
+        Results are kept per frame ``context["index"]`` for the frames of the last windows, so a sliding
+        window (visual servoing) runs the detector once per new frame."""
+        key = None if context is None else context.get("index")
+        if key is not None and key in self._cache:
+            return self._cache[key]
         with self.stage("perception"):
-            return self.detector.detect(rgb, context)
+            out = self.detector.detect(rgb, context)
+        if key is not None:
+            if len(self._cache) >= 4 * self.config.frames:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[key] = out
+        return out
 
     def reacquire(self, rgb: np.ndarray, context, T_world_camera: np.ndarray, predicted_world: np.ndarray,
                   gate_m: float) -> Detection | None:

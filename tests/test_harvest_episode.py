@@ -111,3 +111,18 @@ def test_default_detector_episode_runs_on_the_shipped_weights(tmp_path):
     assert r["targets"] and r["metrics"]["detection_rate"] > 0
     for t in r["targets"]:
         assert t["shoot_id"] is None or np.isfinite(np.array(t["keypoints_gt_world_m"], float)).all()
+
+
+@pytest.mark.slow
+def test_servo_cut_harvests_more_than_the_open_loop_cut_at_5_mps(tmp_path):
+    """Issue 11: the same CI scene and seed in 5 m/s gusts; the servo observes from the pre-cut pose and keeps
+    the wrist camera in the loop, so the pick point moves less between the last fused frame and the cut."""
+    base = ["episode", "--config", str(CI), "--seed", "0", "--wind-speed", "5", "--detector", "oracle",
+            "--targets", "4", "--no-rrd"]
+    harvested = {}
+    for approach in ("open-loop", "servo"):
+        assert main(base + ["--approach", approach, "--out", str(tmp_path / approach)]) == 0
+        r = load(tmp_path / approach)
+        assert r["config"]["approach"] == approach
+        harvested[approach] = sum(t["cut"]["success"] for t in r["targets"])
+    assert harvested["servo"] > harvested["open-loop"]

@@ -26,6 +26,9 @@ FLAGS_HELP = {
     "standoff_m": "camera distance to the shoot at the observation pose in metres (default 0.35)",
     "tolerance_m": "cut and localization tolerance: cutter (or fused pick point) within this many metres of "
                    "the true pick point (default 0.01)",
+    "approach": "open-loop (default: fuse at the observation pose, move to the pre-cut pose, approach blind) or "
+                "servo (observe from the pre-cut pose, keep the wrist camera in the loop through the approach and "
+                "cut when the predicted pick point is in the blade window)",
     "out": "output folder for report.json and episode.rrd (default runs/episode)",
     "no_rrd": "do not write episode.rrd",
 }
@@ -52,6 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--time-budget-s", type=float, default=120.0, metavar="S", help=FLAGS_HELP["time_budget_s"])
     p.add_argument("--standoff-m", type=float, default=0.35, metavar="M", help=FLAGS_HELP["standoff_m"])
     p.add_argument("--tolerance-m", type=float, default=0.01, metavar="M", help=FLAGS_HELP["tolerance_m"])
+    p.add_argument("--approach", default="open-loop", help=FLAGS_HELP["approach"])
     p.add_argument("--out", type=Path, default=Path("runs/episode"), help=FLAGS_HELP["out"])
     p.add_argument("--no-rrd", action="store_true", help=FLAGS_HELP["no_rrd"])
     p.set_defaults(func=run)
@@ -61,7 +65,7 @@ def build_episode_config(args: argparse.Namespace):
     """EpisodeConfig from the flags; every bad value raises ConfigError naming its flag, before any simulation."""
     from harvest.commands.scene import build_config
     from harvest.detectors import resolve_detector
-    from harvest.episode import EpisodeConfig
+    from harvest.episode import APPROACHES, EpisodeConfig
     from perception.pipeline import PIPELINE_RULES as RULES
     from perception.pipeline import LocalizeConfig
 
@@ -72,6 +76,8 @@ def build_episode_config(args: argparse.Namespace):
         raise ConfigError("--frames", args.frames, "N must be an integer >= 1")
     if not (math.isfinite(args.threshold_m) and args.threshold_m >= 0):
         raise ConfigError("--threshold-m", args.threshold_m, "must be a finite number >= 0 (metres)")
+    if args.approach not in APPROACHES:
+        raise ConfigError("--approach", args.approach, f"choose one of {', '.join(APPROACHES)}")
     if args.targets < 1:
         raise ConfigError("--targets", args.targets, "K must be an integer >= 1")
     for flag, value in (("--time-budget-s", args.time_budget_s), ("--standoff-m", args.standoff_m),
@@ -89,7 +95,8 @@ def build_episode_config(args: argparse.Namespace):
     loc = LocalizeConfig(frames=args.frames, threshold_m=args.threshold_m, rule=args.fusion)
     return EpisodeConfig(scene=scene, detector=detector, localization=loc, targets=args.targets,
                          time_budget_s=args.time_budget_s, standoff_m=args.standoff_m,
-                         cut_tolerance_m=args.tolerance_m, localization_tolerance_m=args.tolerance_m)
+                         cut_tolerance_m=args.tolerance_m, localization_tolerance_m=args.tolerance_m,
+                         approach=args.approach)
 
 
 def summary_table(report: dict) -> str:
