@@ -235,3 +235,45 @@ def test_trainer_defaults_are_the_cpu_recipe() -> None:
     c = TrainConfig(data="x")
     assert c.nbs == 16 and c.square and c.small_box_px == 16.0 and c.bf16 is None
     assert AugmentConfig().mosaic_canvas_scale == 2.0
+
+
+@pytest.fixture(scope="module")
+def marked_data(tmp_path_factory):
+    """A 6-image synthetic dataset (train 4, val 2) of marked shoots: enough to build a Trainer."""
+    from perception.data.splits import SplitConfig
+    from perception.data.writer import write_dataset
+
+    rng = np.random.default_rng(3)
+    out = tmp_path_factory.mktemp("marked")
+    write_dataset([marked_sample(rng, 128, 96, 2, file_name=f"m{k}.png") for k in range(6)], out,
+                  splits=SplitConfig(4 / 6, 2 / 6, 0.0))
+    return out
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_trainer_memory_format_and_square_batches(marked_data, tmp_path, bf16: bool) -> None:
+    from perception.train.trainer import TrainConfig, Trainer, cpu_bf16_supported
+
+    if bf16 and not cpu_bf16_supported():
+        pytest.skip("no native bfloat16 on this CPU")
+    t = Trainer(TrainConfig(data=str(marked_data), model="ecs-tea", epochs=1, imgsz=96, batch=2, out=str(tmp_path),
+                            threads=1, bf16=bf16))
+    assert t.bf16 is bf16
+    weight = next(p for p in t.model.parameters() if p.ndim == 4 and p.shape[-1] > 1 and p.shape[1] > 1)
+    assert weight.is_contiguous(memory_format=torch.channels_last) is bf16
+    images, targets, _ = next(t.train_set.batches(2, np.random.default_rng(0)))
+    assert images.shape == (2, 3, 96, 96)
+    t.train_epoch(0, progress=False)
+    assert all(torch.isfinite(p).all() for p in t.model.parameters())
+
+
+def test_rect_and_square_shapes(marked_data) -> None:
+    from perception.train.dataset import PoseDataset
+
+    assert PoseDataset(marked_data, "train", 128, augment=AugmentConfig()).shape == (96, 128)
+    square = PoseDataset(marked_data, "train", 128, augment=AugmentConfig(), square=True)
+    assert square.shape == (128, 128)
+    images, targets, _ = next(square.batches(4, np.random.default_rng(0)))
+    assert images.shape == (4, 3, 128, 128)
+    for t in targets:  # targets are in input pixels of the square
+        assert (t[:, 1:5] >= -0.5 - 1e-4).all() and (t[:, 1:5] <= 127.5 + 1e-4).all()
