@@ -339,12 +339,20 @@ class Episode:
             if not cut.converged:
                 return None
             plan = {"axis": axis, "up": up, "q_obs": obs.q, "q_pre": pre.q, "q_cut": cut.q}
-            if cfg.approach == "servo":  # observe from the servo's pre-cut pose instead of a separate transfer
+            if cfg.approach == "servo":  # the servo observes from its pre-cut pose instead of a separate transfer
                 view = self.ik.solve(pick - cfg.servo_precut_offset_m * axis, axis, q0=pre.q, up=up, rng=rng)
                 if not view.converged:
                     return None
-                plan["q_obs"] = plan["q_pre"] = view.q
+                plan["q_view"] = view.q
         return plan
+
+    def _localize(self, frames: list[Frame], predicted_world: np.ndarray, gate_m: float) -> Localization:
+        """The one pipeline on the last captured `frames` for the target predicted at `predicted_world`."""
+        first = self.frame_index - len(frames) + 1
+        return self.localizer.localize(
+            [f.rgb for f in frames], np.stack([f.depth_z16 for f in frames]),
+            np.stack([f.T_world_camera for f in frames]), np.array([f.t for f in frames]),
+            [self.context(f, first + i) for i, f in enumerate(frames)], predicted_world, gate_m)
 
     def _servo_goal(self, loc: Localization, frames: list[Frame], pick: np.ndarray) -> Callable[[], np.ndarray]:
         """The goal the servoed approach asks every control tick: while the pick point is beyond the camera's
@@ -361,11 +369,7 @@ class Episode:
             if float((state["p"] - T[:3, 3]) @ T[:3, 2]) > min_z:
                 window.append(self.capture())
                 del window[0]
-                first = self.frame_index - len(window) + 1
-                new = self.localizer.localize(
-                    [f.rgb for f in window], np.stack([f.depth_z16 for f in window]),
-                    np.stack([f.T_world_camera for f in window]), np.array([f.t for f in window]),
-                    [self.context(f, first + i) for i, f in enumerate(window)], state["p"], 0.01)
+                new = self._localize(window, state["p"], 0.01)
                 p = new.keypoints_world[PICK_INDEX]
                 if np.isfinite(p).all() and np.linalg.norm(p - state["p"]) < self.reacquire_gate_m():
                     state.update(p=p, v=np.nan_to_num(new.velocity_world[PICK_INDEX]))
@@ -396,9 +400,10 @@ class Episode:
             self.unreachable += 1
         return None
 
-    def observe(self, plan: dict) -> list[Frame]:
+    def observe(self, q_obs: np.ndarray) -> list[Frame]:
+        """Move the camera to `q_obs`, settle, and capture N frames at the camera rate."""
         cfg = self.config
-        self.controller.move_joints(plan["q_obs"])
+        self.controller.move_joints(q_obs)
         self.controller.settle()
         fps = cfg.scene.camera.fps
         t0 = self.scene.time
@@ -413,15 +418,19 @@ class Episode:
         sc = self.scene
         t_start = sc.time
         contacts0 = self.controller.contact_events
-        self._set_state(State.OBSERVE)
-        frames = self.observe(plan)
-        self._set_state(State.LOCALIZE)
-        first = self.frame_index - len(frames) + 1
         gate_m = self.reacquire_gate_m()
-        loc: Localization = self.localizer.localize(
-            [f.rgb for f in frames], np.stack([f.depth_z16 for f in frames]),
-            np.stack([f.T_world_camera for f in frames]), np.array([f.t for f in frames]),
-            [self.context(f, first + i) for i, f in enumerate(frames)], cand.pick_world, gate_m)
+        servo = cfg.approach == "servo"
+        self._set_state(State.OBSERVE)
+        frames = self.observe(plan["q_view"] if servo else plan["q_obs"])
+        self._set_state(State.LOCALIZE)
+        loc = self._localize(frames, cand.pick_world, gate_m)
+        if servo and not np.isfinite(loc.keypoints_world[PICK_INDEX]).all():
+            # The close, oblique pre-cut view can miss the pick point: observe from the far pose, cut open-loop.
+            servo = False
+            self._set_state(State.OBSERVE)
+            frames = self.observe(plan["q_obs"])
+            self._set_state(State.LOCALIZE)
+            loc = self._localize(frames, cand.pick_world, gate_m)
         det = loc.detection
         gi = self._gt_index(det.shoot_id if det is not None else cand.shoot_id_hint,
                             loc.keypoints_world[PICK_INDEX] if loc.detected else cand.pick_world)
@@ -457,7 +466,7 @@ class Episode:
         if gi is not None:
             self.controller.ignore_geoms[:] = sc.geom_shoot == gi
         self._set_state(State.PRECUT)
-        if cfg.approach == "servo":  # already at the pre-cut pose the frames came from: no transfer
+        if servo:  # already at the pre-cut pose the frames came from: no transfer
             self._set_state(State.APPROACH)
             self.controller.move_tracking(self._servo_goal(loc, frames, pick), plan["axis"], up=plan["up"],
                                           hold_max_s=cfg.servo_hold_max_s, window_m=cfg.servo_window_m)
