@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from harvest.controller import ArmController
 from harvest.episode import Episode, EpisodeConfig
 from sim import validate as V
 from sim.arm import CUTTER_SITE, JOINT_LIMIT_RAD
@@ -133,7 +134,7 @@ class HarvestEnv(gym.Env):
             p, axis = self.ik.site_pose(q_cmd, CUTTER_SITE)
             q = self.ik.iterate(q_cmd, p + a[:3], axis, CUTTER_SITE, cfg.episode.controller.ik_iters_per_tick)
         contacts0 = ctl.contact_events
-        ctl.tick(q, (q - q_cmd) / self.dt)
+        ArmController.tick(ctl, q, (q - q_cmd) / self.dt)  # the class's own tick (an expert may route ctl.tick here)
         reward = -cfg.contact_penalty * (ctl.contact_events - contacts0) - cfg.time_cost_per_s * self.dt
         cut = self._cut() if a[-1] > 0.5 else None
         if cut is not None and cut["success"]:
