@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from perception.data.atomic import dir_mode, write_bytes_atomic
 from sim.errors import ConfigError, RecordingError
 from sim.keypoints import KEYPOINT_NAMES, SKELETON
 from sim.scene import Frame, Scene
@@ -24,25 +25,8 @@ from sim.scene import Frame, Scene
 FORMAT_VERSION = 1
 
 
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write bytes to path via a uniquely named temporary file beside it, fsync'ed, then renamed over
-    it: readers see the old file or the whole new one, never a part (the one atomic writer)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_json_atomic(path: Path, data: object) -> None:
-    """Write JSON to path atomically (write_bytes_atomic)."""
+    """Write JSON to path atomically (perception.data.atomic.write_bytes_atomic)."""
     write_bytes_atomic(path, json.dumps(data, indent=1).encode())
 
 
@@ -65,6 +49,7 @@ def prepare_output(out: Path, overwrite: bool) -> Path:
         raise ConfigError("--out", str(out), "exists and is not empty (pass --overwrite to replace it)")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
+    os.chmod(tmp, dir_mode())  # what the folder will be once renamed into place
     (tmp / "rgb").mkdir()
     (tmp / "depth").mkdir()
     return tmp

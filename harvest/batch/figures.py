@@ -7,7 +7,7 @@ from pathlib import Path
 
 from harvest.batch.grid import SWEPT
 from harvest.batch.tables import HARVESTED
-from sim.recording import write_bytes_atomic
+from perception.data.atomic import write_bytes_atomic
 
 
 def _label(settings: dict, varying: list[str]) -> str:

@@ -12,7 +12,8 @@ from pathlib import Path
 
 from harvest.batch.grid import SWEPT
 from harvest.stats import wilson_interval
-from sim.recording import write_bytes_atomic, write_json_atomic
+from perception.data.atomic import write_bytes_atomic
+from sim.recording import write_json_atomic
 
 HARVESTED = "harvested"
 CUT_MISSED = "cut missed"

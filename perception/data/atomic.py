@@ -1,4 +1,6 @@
-"""Atomic file output: write to a temporary file in the same folder, then os.replace."""
+"""Atomic file output (the project's one atomic writer): a uniquely named temporary file in the same
+folder, fsync'ed, given the mode a plain new file would get (0644 under the usual umask), then
+os.replace'd over the destination."""
 
 from __future__ import annotations
 
@@ -12,14 +14,34 @@ import numpy as np
 from perception.data.errors import DatasetError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """The mode open() would give a new file under the current umask (mkstemp's is always 0600)."""
+    return 0o666 & ~_umask()
+
+
+def dir_mode() -> int:
+    """The mode mkdir() would give a new folder under the current umask (mkdtemp's is always 0700)."""
+    return 0o777 & ~_umask()
+
+
 def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write `data` to `path` so that readers see either the old file or the whole new one."""
+    """Write `data` to `path` so that readers see either the old file or the whole new one; the
+    temporary file is removed on every failure."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
