@@ -369,7 +369,7 @@ class Episode:
             if float((state["p"] - T[:3, 3]) @ T[:3, 2]) > min_z:
                 window.append(self.capture())
                 del window[0]
-                new = self._localize(window, state["p"], 0.01)
+                new = self._localize(window, state["p"], self.reacquire_gate_m())
                 p = new.keypoints_world[PICK_INDEX]
                 if np.isfinite(p).all() and np.linalg.norm(p - state["p"]) < self.reacquire_gate_m():
                     state.update(p=p, v=np.nan_to_num(new.velocity_world[PICK_INDEX]))
