@@ -16,3 +16,7 @@ class ConfigError(TeasimError, ValueError):
 
 class RecordingError(TeasimError):
     """A recording folder is missing files or holds malformed ones."""
+
+
+class SimulationError(TeasimError):
+    """The physics went unstable (non-finite state or MuJoCo's bad-acceleration reset)."""

@@ -26,14 +26,15 @@ from sim.appearance import LightingConfig, add_lights, add_materials, save_textu
 from sim.arm import ARM_CONAFFINITY, CAMERA_NAME, CUTTER_SITE, ArmConfig, JOINT_NAMES, add_arm, build_arm_model
 from sim.camera import CameraConfig, CameraIntrinsics, camera_pose, configure_mujoco_camera, project
 from sim.depth_noise import D435DepthNoise
-from sim.errors import ConfigError
 from sim.config_dict import config_from_dict
+from sim.errors import ConfigError, SimulationError
 from sim.ground_truth import shoot_boxes, union_with_keypoints, visibility
 from sim.tree import TreeConfig, frame_from_z, generate_layout
 from sim.tree_builder import TREE_CONAFFINITY, TREE_CONTYPE, TreeHandles, add_tree, finalize_tree
 from sim.wind import WindConfig, WindField, cross, drag_forces
 
 FREE_CAMERA = "free_cam"
+BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
 
 @dataclass(frozen=True)
@@ -276,10 +277,17 @@ class Scene:
         d.xfrc_applied[self._drag_bodies] = self._drag_scatter @ np.concatenate([F, torque], axis=1)  # [force, torque]
 
     def step(self, n: int = 1) -> None:
-        """Advance n physics steps with wind."""
+        """Advance n physics steps with wind; an unstable step raises SimulationError (never a silent reset)."""
+        d = self.data
         for _ in range(n):
+            t = d.time
             self.apply_wind()
-            mujoco.mj_step(self.model, self.data)
+            mujoco.mj_step(self.model, d)
+            if d.warning[BAD_QACC].number or not np.isfinite(d.qpos).all():  # MuJoCo has reset the state
+                raise SimulationError(
+                    f"the simulation went unstable at t={t:.4f} s (non-finite accelerations or state): the "
+                    f"time step {self.model.opt.timestep} s is too large for the stiffest hinge and lightest segment, "
+                    "or a setting is physically impossible (see docs/simulator.md)")
 
     def advance(self, seconds: float) -> None:
         """Advance by (at least) the given simulated seconds."""

@@ -110,3 +110,16 @@ def test_ik_restarts_draw_from_the_stream_they_are_given():
     assert ik.rng.bit_generator.state == before
     ik.solve(far, np.array([1.0, 0.0, 0.0]))
     assert ik.rng.bit_generator.state != before
+
+
+@pytest.mark.parametrize("tree", [{"twig_segments": 6}, {"wood_youngs_modulus_pa": 1e-300, "shoot_youngs_modulus_pa": 1e-300}])
+def test_an_unstable_simulation_stops_with_an_error_not_a_silent_reset(tree):
+    from sim.errors import SimulationError
+
+    cfg = SceneConfig.from_toml("assets/scenes/ci.toml")
+    scene = Scene(dataclasses.replace(cfg, tree=dataclasses.replace(cfg.tree, **tree)))
+    try:
+        with pytest.raises(SimulationError, match="unstable at t="):
+            scene.advance(0.5)
+    finally:
+        scene.close()
