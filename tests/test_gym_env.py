@@ -95,5 +95,7 @@ def test_bad_env_config_is_named():
 
     with pytest.raises(ConfigError, match="action"):
         HarvestEnvConfig(action="torque")
+    from harvest.gym_env import HarvestEnv
+
     with pytest.raises(ConfigError, match="render_mode"):
-        gym.make(ENV_ID, config=_config(), render_mode="human")
+        HarvestEnv(_config(), render_mode="human")
