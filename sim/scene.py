@@ -314,20 +314,48 @@ class Scene:
         return self.cam_id if camera == "wrist" else self.free_cam_id
 
     def render_passes(self, camera: str = "wrist") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Plain MuJoCo passes: RGB (H,W,3), planar depth (H,W) m and segmentation (H,W,2)."""
+        """Plain MuJoCo passes: RGB (H,W,3), planar depth (H,W) m and segmentation (H,W,2): two rasterisations,
+        the colour pass and one segmentation pass whose colour (ids) and depth buffers are both read back."""
         r = self.renderer
         cam = self._camera_id(camera)
         r.update_scene(self.data, camera=cam, scene_option=self._scene_option)
         rgb = r.render().copy()
-        r.enable_depth_rendering()
-        r.update_scene(self.data, camera=cam, scene_option=self._scene_option)
-        depth = r.render().copy()
-        r.disable_depth_rendering()
-        r.enable_segmentation_rendering()
-        r.update_scene(self.data, camera=cam, scene_option=self._scene_option)
-        seg = r.render().copy()
-        r.disable_segmentation_rendering()
+        depth, seg = self._depth_and_segmentation(r)
         return rgb, depth, seg
+
+    @staticmethod
+    def _depth_and_segmentation(r: mujoco.Renderer) -> tuple[np.ndarray, np.ndarray]:
+        """Depth (m) and segmentation of the scene `r` holds from one segmentation-flagged render; the same
+        arithmetic as Renderer.render in its depth and segmentation modes (which both render with these
+        flags), so the result is identical to the two separate passes (tests/test_sim_camera.py)."""
+        scn, ctx, rect = r._scene, r._mjr_context, r._rect
+        flags = scn.flags.copy()
+        try:
+            scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+            scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+            if r._gl_context:
+                r._gl_context.make_current()
+            ids = np.empty((rect.height, rect.width, 3), np.uint8)
+            zbuf = np.empty((rect.height, rect.width), np.float32)
+            mujoco.mjr_render(rect, scn, ctx)
+            mujoco.mjr_readPixels(ids, zbuf, rect, ctx)
+        finally:
+            np.copyto(scn.flags, flags)
+        extent = r._model.stat.extent
+        zfar, znear = np.float32(r._model.vis.map.zfar * extent), np.float32(r._model.vis.map.znear * extent)
+        c = np.float32(-0.5) * (-(zfar + znear) / (zfar - znear)) - np.float32(0.5)  # reversed-Z perspective
+        d = np.float32(-0.5) * (-(np.float32(2) * zfar * znear) / (zfar - znear))
+        depth = (d / (zbuf.astype(np.float64) + c)).astype(np.float32)
+        image3 = ids.astype(np.uint32)
+        segimage = image3[..., 0] + image3[..., 1] * (2**8) + image3[..., 2] * (2**16)
+        lut = np.full((scn.ngeom + 1, 2), -1, np.int32)  # seg id 0 is background
+        visible = [g for g in scn.geoms[:scn.ngeom] if g.segid != -1]
+        lut[[g.segid + 1 for g in visible], 0] = [g.objid for g in visible]
+        lut[[g.segid + 1 for g in visible], 1] = [g.objtype for g in visible]
+        seg = lut[segimage]
+        if r._gl_context:  # EGL/OSMesa/GLFW read the image bottom-up
+            depth, seg = np.flipud(depth).copy(), np.flipud(seg).copy()
+        return depth, seg
 
     def capture(self, ground_truth: bool = True, camera: str = "wrist") -> Frame:
         """Render the wrist (or free) camera and emulate the D435i: RGB, aligned z16 depth, ground truth."""
