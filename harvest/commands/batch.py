@@ -100,7 +100,6 @@ def build_grid(args: argparse.Namespace):
     from harvest.detectors import resolve_detector
     from perception.fusion import RULES
 
-    detectors = tuple(resolve_detector(d) for d in args.detector) if args.detector else ()
     for rule in args.fusion or ():
         if rule not in RULES:
             raise ConfigError("--fusion", rule, f"unknown fusion rule; choose one of {', '.join(RULES)}")
@@ -114,8 +113,8 @@ def build_grid(args: argparse.Namespace):
         if not (math.isfinite(w) and w >= 0):
             raise ConfigError("--wind-speed", w, "must be a finite number >= 0 (m/s)")
     base = base_config(args.config, args.targets)
-    if not args.detector:
-        detectors = (resolve_detector(None),) if base.detector == "ecs-tea" else ()
+    # Named detectors must be usable: missing ECS-Tea weights are an error, never a silent oracle.
+    detectors = tuple(resolve_detector(d) for d in (args.detector or [base.detector]))
     return BatchGrid(base=base, seeds=parse_seed_list(args.seeds),
                      wind_speeds_mps=tuple(float(w) for w in args.wind_speed or ()), detectors=detectors,
                      frames=tuple(args.frames or ()), thresholds_m=tuple(float(t) for t in args.threshold_m or ()),
