@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
+import signal
 import sys
+import threading
 
 import sim  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
 from sim.errors import TeasimError
@@ -43,8 +45,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum: int, frame) -> None:
+    """SIGTERM unwinds like Ctrl-C, so every half-built output is removed and earlier results stay."""
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `teasim` console script."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -55,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     except TeasimError as exc:
         print(f"teasim {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # half-built outputs were removed on the way out; earlier results are intact
+        print(f"teasim {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -321,8 +321,9 @@ def render_views(config: RenderConfig) -> Iterator[View]:
 
 
 def render_dataset(config: RenderConfig, out_dir: str | Path, splits=None, imgsz: int | None = None,
-                   overwrite: bool = False, progress: bool = False) -> dict:
-    """Render config.images views into a COCO + YOLO-pose dataset folder; returns the writer's summary plus timings."""
+                   overwrite: bool = False, progress: bool = False, extra_files: dict[str, str] | None = None) -> dict:
+    """Render config.images views into a COCO + YOLO-pose dataset folder (built beside it and swapped in
+    when complete, with `extra_files` name -> text); returns the writer's summary plus timings."""
     from perception.data.splits import SplitConfig
     from perception.data.writer import DatasetWriter
 
@@ -340,6 +341,8 @@ def render_dataset(config: RenderConfig, out_dir: str | Path, splits=None, imgsz
             write_s += time.perf_counter() - t
             render_s += view.render_s
             label_s += view.label_s
+        for name, text in (extra_files or {}).items():
+            writer.add_file(name, text)
     summary = dict(writer.summary)
     summary["timing_s"] = {"render": round(render_s, 3), "label": round(label_s, 3), "write": round(write_s, 3)}
     return summary

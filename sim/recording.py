@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.data.atomic import dir_mode, write_bytes_atomic
+from perception.data.atomic import dir_mode, swap_in, write_bytes_atomic
 from sim.errors import ConfigError, RecordingError
 from sim.keypoints import KEYPOINT_NAMES, SKELETON
 from sim.scene import Frame, Scene
@@ -57,14 +57,7 @@ def prepare_output(out: Path, overwrite: bool) -> Path:
 
 def commit_output(tmp: Path, out: Path) -> None:
     """Move a finished temporary folder into place (replacing an old one only now)."""
-    out = Path(out)
-    if out.exists():
-        trash = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, trash)
-        os.replace(tmp, out)
-        shutil.rmtree(trash, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
+    swap_in(tmp, out)
 
 
 def record(scene: Scene, out: Path, seconds: float, fps: float, overwrite: bool = False,

@@ -88,16 +88,17 @@ def run_render(args: argparse.Namespace) -> int:
     resolution, imgsz = render_resolution(*parse_imgsz(args.imgsz))
     config = RenderConfig(images=args.images, seed=args.seed, resolution=resolution,
                           images_per_tree=args.images_per_tree)
+    render_config = json.dumps(
+        {"command": "teasim dataset " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["dataset"] else None,
+         "config": config.__dict__ | {"resolution": resolution}, "imgsz": imgsz}, indent=1, default=list) + "\n"
     t0 = time.perf_counter()
-    summary = render_dataset(config, args.out, _splits(args), imgsz=imgsz, overwrite=args.overwrite, progress=True)
+    summary = render_dataset(config, args.out, _splits(args), imgsz=imgsz, overwrite=args.overwrite, progress=True,
+                             extra_files={"render_config.json": render_config})
     wall = time.perf_counter() - t0
     print(format_summary(summary))
     timing = summary["timing_s"]
     print(f"\n{args.images} images in {wall:.1f} s ({args.images / wall:.2f} img/s): render {timing['render']:.1f} s, "
           f"label {timing['label']:.1f} s, write {timing['write']:.1f} s -> {args.out}")
-    (Path(args.out) / "render_config.json").write_text(json.dumps(
-        {"command": "teasim dataset " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["dataset"] else None,
-         "config": config.__dict__ | {"resolution": resolution}, "imgsz": imgsz}, indent=1, default=list) + "\n")
     return 0
 
 

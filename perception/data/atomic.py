@@ -5,6 +5,7 @@ os.replace'd over the destination."""
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -46,6 +47,22 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def swap_in(built: Path, out: Path, keep=lambda name: False) -> None:
+    """Put the finished folder `built` (a sibling of `out`) in place of `out`; entries of the old `out` for
+    which keep(name) is true move into the new one first. The old folder is removed only after the swap."""
+    built, out = Path(built), Path(out)
+    if out.exists():
+        for entry in out.iterdir():
+            if keep(entry.name) and not (built / entry.name).exists():
+                os.replace(entry, built / entry.name)
+        trash = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
+        os.replace(out, trash / out.name)
+        os.replace(built, out)
+        shutil.rmtree(trash, ignore_errors=True)
+    else:
+        os.replace(built, out)
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -7,13 +7,14 @@ import math
 import os
 import re
 import shutil
+import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from perception.data.atomic import write_image_atomic, write_text_atomic
+from perception.data.atomic import dir_mode, swap_in, write_image_atomic, write_text_atomic
 from perception.data.coco import coco_document, coco_json_text
 from perception.data.errors import DatasetError
 from perception.data.geometry import BoxFilter, inside_extent, resize_sample
@@ -111,16 +112,18 @@ class DatasetWriter:
         self._stems: set[str] = set()
         self._closed = False
         self.summary: dict | None = None
+        if self.out_dir.exists() and not self.out_dir.is_dir():
+            raise DatasetError(f"{self.out_dir} exists and is not a folder")
         existing = [n for n in OUTPUT_NAMES if (self.out_dir / n).exists() or (self.out_dir / n).is_symlink()]
         if existing and not overwrite:
-            raise DatasetError(f"{self.out_dir} already holds dataset outputs {existing}; pass overwrite=True")
-        for name in existing:
-            target = self.out_dir / name
-            if target.is_dir() and not target.is_symlink():
-                shutil.rmtree(target)
-            else:
-                target.unlink()
-        (self.out_dir / STAGING).mkdir(parents=True)
+            raise DatasetError(f"{self.out_dir} already holds dataset outputs {existing}; pass overwrite=True "
+                               "(teasim: --overwrite) to replace them")
+        # The new dataset is built in a sibling folder and swapped in by close(): until then (and after any
+        # error or interrupt) out_dir holds exactly what it held before.
+        self.out_dir.parent.mkdir(parents=True, exist_ok=True)
+        self._build = Path(tempfile.mkdtemp(dir=self.out_dir.parent, prefix=f".{self.out_dir.name}.partial-"))
+        os.chmod(self._build, dir_mode())
+        (self._build / STAGING).mkdir()
 
     def __enter__(self) -> DatasetWriter:
         """Use as a context manager: close on success, discard the staging folder on error."""
@@ -132,7 +135,7 @@ class DatasetWriter:
             self.close()
         elif not self._closed:
             self._closed = True
-            shutil.rmtree(self.out_dir / STAGING, ignore_errors=True)
+            shutil.rmtree(self._build, ignore_errors=True)
 
     def add(self, sample: Sample) -> None:
         """Validate, resize and stage one sample; its file name (without extension) must be unique."""
@@ -150,16 +153,35 @@ class DatasetWriter:
             sample = resize_sample(sample, *fitted_size(sample.width, sample.height, self.imgsz), KEEP_ALL_BOXES)
             sample = Sample(sample.image, export_labels(sample), sample.file_name)
         name = f"{stem}.{self.image_format}"
-        write_image_atomic(self.out_dir / STAGING / name, sample.image)
+        write_image_atomic(self._build / STAGING / name, sample.image)
         self._stems.add(stem)
         self._records.append(_Record(name, sample.width, sample.height, sample.instances))
 
+    def add_file(self, name: str, text: str) -> None:
+        """Write a side file (e.g. render_config.json) into the dataset; it lands with the rest on close."""
+        if self._closed:
+            raise DatasetError("DatasetWriter is closed")
+        if not SAFE_NAME.match(name) or name in OUTPUT_NAMES:
+            raise DatasetError(f"side file name {name!r}: use a plain file name that is not a dataset output")
+        write_text_atomic(self._build / name, text)
+
     def close(self) -> dict:
-        """Assign splits, move images into place, write labels, COCO files, dataset.yaml and summary.json."""
+        """Assign splits, move images into place, write labels, COCO files, dataset.yaml and summary.json,
+        then swap the finished dataset in for out_dir's old outputs."""
         if self._closed:
             raise DatasetError("DatasetWriter is already closed")
         self._closed = True
-        root = self.out_dir
+        try:
+            summary = self._write_all(self._build)
+            swap_in(self._build, self.out_dir, keep=lambda name: name not in OUTPUT_NAMES)
+        except BaseException:
+            shutil.rmtree(self._build, ignore_errors=True)
+            raise
+        self.summary = summary
+        return summary
+
+    def _write_all(self, root: Path) -> dict:
+        """Everything but the swap, into `root`."""
         assignment = assign_splits(len(self._records), self.splits)
         per_split: dict[str, list[_Record]] = {s: [] for s in SPLITS}
         for record, split in zip(self._records, assignment):
@@ -173,11 +195,10 @@ class DatasetWriter:
                 write_text_atomic(label_path, yolo_label_text(r.instances, r.width, r.height))
             doc = coco_document([(r.file_name, r.width, r.height, r.instances) for r in per_split[split]])
             write_text_atomic(root / "annotations" / f"{split}.json", coco_json_text(doc))
-        write_text_atomic(root / "dataset.yaml", dataset_yaml_text(root))
+        write_text_atomic(root / "dataset.yaml", dataset_yaml_text(self.out_dir))
         summary = summarize({s: [r.instances for r in per_split[s]] for s in SPLITS})
         write_text_atomic(root / "summary.json", json.dumps(summary, indent=1) + "\n")
         (root / STAGING).rmdir()
-        self.summary = summary
         return summary
 
 
