@@ -52,8 +52,16 @@ def _terminate(signum: int, frame) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `teasim` console script."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
+    try:
+        return _run(argv)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -63,6 +71,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except TeasimError as exc:
         print(f"teasim {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # an --out that is a file, a read-only or full disk, a missing input file
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"teasim {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # half-built outputs were removed on the way out; earlier results are intact
         print(f"teasim {args.command}: interrupted", file=sys.stderr)

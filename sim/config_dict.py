@@ -18,8 +18,26 @@ from sim.errors import ConfigError
 C = TypeVar("C")
 
 
+def _scalar(tp: Any, value: Any, path: str) -> Any:
+    """Check a plain value against its annotation: float takes int or float, int an integer, never a bool."""
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(path, value, "must be a number")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(path, value, "must be an integer")
+        return value
+    if tp is bool and not isinstance(value, bool):
+        raise ConfigError(path, value, "must be true or false")
+    if tp is str and not isinstance(value, str):
+        raise ConfigError(path, value, "must be a string")
+    return value
+
+
 def _convert(tp: Any, value: Any, path: str) -> Any:
-    """`value` as the annotated type `tp` wants it (dataclass from dict, tuple from list)."""
+    """`value` as the annotated type `tp` wants it (dataclass from dict, tuple from list), its type and
+    shape checked; a mismatch is a ConfigError naming the dotted path."""
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         if not isinstance(value, dict):
@@ -30,14 +48,16 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
             return None
         non_none = [a for a in typing.get_args(tp) if a is not type(None)]
         return _convert(non_none[0], value, path) if len(non_none) == 1 else value
-    if origin is tuple and isinstance(value, (list, tuple)):
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(path, value, "must be a list")
         args = typing.get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_convert(args[0], v, f"{path}[{i}]") for i, v in enumerate(value))
-        if args and len(args) == len(value):
-            return tuple(_convert(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
-        return tuple(value)
-    return value
+        if args and len(args) != len(value):
+            raise ConfigError(path, value, f"must be a list of {len(args)} values, not {len(value)}")
+        return tuple(_convert(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    return _scalar(tp, value, path)
 
 
 def config_from_dict(cls: type[C], data: dict, prefix: str = "") -> C:

@@ -76,6 +76,8 @@ class SceneConfig:
             data = tomllib.loads(p.read_text())
         except OSError as exc:
             raise ConfigError("config", str(p), f"cannot read: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError("config", str(p), "not a TOML file (not UTF-8 text)") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError("config", str(p), f"not valid TOML: {exc}") from None
         return cls.from_dict(data)

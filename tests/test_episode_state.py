@@ -123,3 +123,25 @@ def test_an_unstable_simulation_stops_with_an_error_not_a_silent_reset(tree):
             scene.advance(0.5)
     finally:
         scene.close()
+
+
+@pytest.mark.parametrize("data, field, words", [
+    ({"scene": {"arm": {"kp_nm_per_rad": [2000.0]}}}, "scene.arm.kp_nm_per_rad", "2 values"),
+    ({"scene": {"arm": {"base_pos_m": [1.0, 2.0]}}}, "scene.arm.base_pos_m", "3 values"),
+    ({"scene": {"arm": {"survey_q_rad": ["a", 0, 0, 0, 0, 0]}}}, "scene.arm.survey_q_rad[0]", "number"),
+    ({"scene": {"lighting": {"shadows": "no"}}}, "scene.lighting.shadows", "true or false"),
+    ({"scene": {"wind": {"n_modes": 1e8}}}, "scene.wind.n_modes", "integer"),
+    ({"targets": True}, "targets", "integer"),
+    ({"survey_points_m": [[0.6, 0.1]]}, "survey_points_m[0]", "3 values"),
+])
+def test_from_dict_checks_types_and_shapes_by_annotation(data, field, words):
+    with pytest.raises(ConfigError) as exc:
+        EpisodeConfig.from_dict(data)
+    assert str(exc.value).startswith(field + "=") and words in str(exc.value)
+
+
+def test_a_binary_file_is_not_toml(tmp_path):
+    f = tmp_path / "scene.toml"
+    f.write_bytes(bytes(range(256)))
+    with pytest.raises(ConfigError, match="not a TOML file"):
+        SceneConfig.from_toml(f)
