@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 episode: $(STAMP)
-	$(VENV)/bin/teasim episode --out runs/episode
+	$(VENV)/bin/teasim episode --out runs/episode --overwrite
 
 scene: $(STAMP)
 	$(VENV)/bin/teasim scene --out runs/scene --overwrite

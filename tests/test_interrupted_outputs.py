@@ -75,3 +75,30 @@ def test_teasim_dataset_killed_mid_render_leaves_the_old_dataset(tmp_path, sig):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
     err = proc.stderr.read()
     assert b"Traceback" not in err and (b"interrupted" in err or proc.returncode == 128 + signal.SIGTERM)
+
+
+EPISODE = ["episode", "--config", "assets/scenes/ci.toml", "--detector", "oracle", "--targets", "1", "--frames", "4"]
+
+
+@pytest.mark.slow
+def test_an_earlier_episode_is_never_replaced_silently_nor_lost_to_an_interrupt(tmp_path):
+    from harvest.cli import main
+
+    out = tmp_path / "ep"
+    assert main([*EPISODE, "--out", str(out)]) == 0
+    before = _tree_digest(out)
+    assert set(before) == {"report.json", "episode.rrd"}
+    assert main([*EPISODE, "--seed", "1", "--out", str(out)]) == 2  # no --overwrite: refused, nothing touched
+    assert _tree_digest(out) == before
+    proc = subprocess.Popen(_teasim(*EPISODE, "--seed", "1", "--targets", "3", "--overwrite", "--out", str(out)),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not list(tmp_path.glob(".ep.partial-*/.*rrd*")):
+        time.sleep(0.1)
+    time.sleep(1.0)  # mid-episode: the recording is being written
+    assert proc.poll() is None, "the episode ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=60)
+    assert proc.returncode == 130 and b"Traceback" not in proc.stderr.read()
+    assert _tree_digest(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ep"]

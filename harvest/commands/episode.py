@@ -11,6 +11,8 @@ from pathlib import Path
 
 from sim.errors import ConfigError
 
+EPISODE_OUTPUTS = ("report.json", "episode.rrd")
+
 FLAGS_HELP = {
     "config": "scene TOML file (default: the built-in scene; assets/scenes/ci.toml is the small CI scene)",
     "seed": "seed of tree, wind, lighting, sensor noise and detector noise (default 0)",
@@ -31,6 +33,7 @@ FLAGS_HELP = {
                 "cut when the predicted pick point is in the blade window)",
     "out": "output folder for report.json and episode.rrd (default runs/episode)",
     "no_rrd": "do not write episode.rrd",
+    "overwrite": "replace the report.json / episode.rrd of an earlier run in --out (only once the new run is complete)",
 }
 
 
@@ -58,6 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--approach", default="open-loop", help=FLAGS_HELP["approach"])
     p.add_argument("--out", type=Path, default=Path("runs/episode"), help=FLAGS_HELP["out"])
     p.add_argument("--no-rrd", action="store_true", help=FLAGS_HELP["no_rrd"])
+    p.add_argument("--overwrite", action="store_true", help=FLAGS_HELP["overwrite"])
     p.set_defaults(func=run)
 
 
@@ -129,13 +133,12 @@ def run(args: argparse.Namespace) -> int:
 
     from harvest.cli import version
     from harvest.episode import run_episode
+    from harvest.output import staged_output
     from harvest.recorder import EpisodeRecorder
     from harvest.report import build_report, write_report
 
     cfg = build_episode_config(args)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    recorder = None if args.no_rrd else EpisodeRecorder(out / "episode.rrd", recording_id=f"episode-{cfg.scene.seed}")
     bar = tqdm(total=cfg.targets, desc="episode", unit="target", disable=not sys.stderr.isatty())
 
     def progress(state: str, info: dict) -> None:
@@ -146,14 +149,17 @@ def run(args: argparse.Namespace) -> int:
             bar.set_description(state)
 
     t0 = time.perf_counter()
-    try:
-        result = run_episode(cfg, recorder, progress)
-    finally:
-        bar.close()
-        if recorder is not None:
-            recorder.close()
-    report = build_report(result, version())
-    write_report(out / "report.json", report)
+    with staged_output(out, EPISODE_OUTPUTS, args.overwrite) as build:  # an interrupted run leaves `out` as it was
+        recorder = None if args.no_rrd else EpisodeRecorder(build / "episode.rrd",
+                                                            recording_id=f"episode-{cfg.scene.seed}")
+        try:
+            result = run_episode(cfg, recorder, progress)
+        finally:
+            bar.close()
+            if recorder is not None:
+                recorder.close()
+        report = build_report(result, version())
+        write_report(build / "report.json", report)
     print(summary_table(report))
     print(f"wrote {out / 'report.json'}" + ("" if args.no_rrd else f" and {out / 'episode.rrd'}")
           + f" ({time.perf_counter() - t0:.1f} s)")
