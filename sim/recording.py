@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from perception.data.atomic import dir_mode, swap_in, write_bytes_atomic
+from perception.data.image_io import ImageReadError, read_image
 from sim.errors import ConfigError, RecordingError
 from sim.keypoints import KEYPOINT_NAMES, SKELETON
 from sim.scene import Frame, Scene
@@ -137,16 +138,25 @@ class Recording:
 
     def rgb(self, k: int) -> np.ndarray:
         """Frame k's RGB (H, W, 3) uint8."""
-        img = cv2.imread(str(self.root / "rgb" / f"{k:06d}.png"), cv2.IMREAD_COLOR)
-        if img is None:
-            raise RecordingError(f"{self.root}: cannot read rgb/{k:06d}.png")
+        img = self._read(f"rgb/{k:06d}.png", cv2.IMREAD_COLOR)
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
     def depth_z16(self, k: int) -> np.ndarray:
         """Frame k's depth (H, W) uint16 in depth units."""
-        img = cv2.imread(str(self.root / "depth" / f"{k:06d}.png"), cv2.IMREAD_UNCHANGED)
-        if img is None or img.dtype != np.uint16:
-            raise RecordingError(f"{self.root}: cannot read depth/{k:06d}.png as uint16")
+        img = self._read(f"depth/{k:06d}.png", cv2.IMREAD_UNCHANGED)
+        if img.dtype != np.uint16 or img.ndim != 2:
+            raise RecordingError(f"{self.root}: depth/{k:06d}.png is not a single-channel uint16 image")
+        return img
+
+    def _read(self, name: str, flags: int) -> np.ndarray:
+        """One image of the recording, refused unless it has the camera's size (camera.json)."""
+        w, h = int(self.camera["width"]), int(self.camera["height"])
+        try:
+            img = read_image(self.root / name, flags, max_pixels=w * h)
+        except ImageReadError as exc:
+            raise RecordingError(f"{self.root}: {name}: {str(exc).split(': ', 1)[-1]}") from None
+        if img.shape[:2] != (h, w):
+            raise RecordingError(f"{self.root}: {name} is {img.shape[1]}x{img.shape[0]} but camera.json says {w}x{h}")
         return img
 
     def iter_frames(self) -> Iterator[tuple[dict, np.ndarray, np.ndarray]]:

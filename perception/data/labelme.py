@@ -15,6 +15,7 @@ from pathlib import Path, PurePosixPath
 import cv2
 import numpy as np
 
+from perception.data.image_io import ImageReadError, read_image
 from perception.data.errors import DatasetError, LabelmeError
 from perception.data.sample import Instance, Sample
 from perception.data.splits import SplitConfig
@@ -95,9 +96,10 @@ def resolve_image_path(json_path: Path, image_path: object, src_root: Path) -> P
 
 def _read_image(path: Path, doc: dict) -> np.ndarray:
     """The RGB image, checked against the file's imageWidth/imageHeight when given."""
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise LabelmeError(f"image {path.name!r} cannot be decoded")
+    try:
+        bgr = read_image(path)
+    except ImageReadError as exc:
+        raise LabelmeError(f"image {path.name!r}: {str(exc).split(': ', 1)[-1]}") from None
     h, w = bgr.shape[:2]
     for key, actual in (("imageWidth", w), ("imageHeight", h)):
         stated = doc.get(key)
