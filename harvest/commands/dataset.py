@@ -78,6 +78,9 @@ def _splits(args: argparse.Namespace):
     return SplitConfig(*args.split, seed=args.seed)
 
 
+MAX_IMAGES = 1_000_000  # about three days of rendering on two cores
+
+
 def run_render(args: argparse.Namespace) -> int:
     """Render, label and write the dataset; print the summary."""
     from perception.data.summary import format_summary
@@ -85,6 +88,8 @@ def run_render(args: argparse.Namespace) -> int:
 
     if args.images is None or args.out is None:
         raise ConfigError("--images/--out", None, "rendering needs --images N and --out DIR")
+    if not 1 <= args.images <= MAX_IMAGES:
+        raise ConfigError("--images", args.images, f"must be an integer in [1, {MAX_IMAGES:,}]")
     resolution, imgsz = render_resolution(*parse_imgsz(args.imgsz))
     config = RenderConfig(images=args.images, seed=args.seed, resolution=resolution,
                           images_per_tree=args.images_per_tree)

@@ -12,6 +12,7 @@ from pathlib import Path
 from sim.errors import ConfigError
 
 EPISODE_OUTPUTS = ("report.json", "episode.rrd")
+MAX_FRAMES = 900
 
 FLAGS_HELP = {
     "config": "scene TOML file (default: the built-in scene; assets/scenes/ci.toml is the small CI scene)",
@@ -76,8 +77,8 @@ def build_episode_config(args: argparse.Namespace):
     detector = resolve_detector(args.detector)
     if args.fusion not in RULES:
         raise ConfigError("--fusion", args.fusion, f"unknown fusion rule; choose one of {', '.join(RULES)}")
-    if args.frames < 1:
-        raise ConfigError("--frames", args.frames, "N must be an integer >= 1")
+    if not 1 <= args.frames <= MAX_FRAMES:
+        raise ConfigError("--frames", args.frames, f"N must be an integer in [1, {MAX_FRAMES}] (10 s at 90 Hz)")
     if not (math.isfinite(args.threshold_m) and args.threshold_m >= 0):
         raise ConfigError("--threshold-m", args.threshold_m, "must be a finite number >= 0 (metres)")
     if args.approach not in APPROACHES:

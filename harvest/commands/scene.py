@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -11,6 +12,11 @@ from pathlib import Path
 from tqdm import tqdm
 
 from sim.errors import ConfigError
+
+MAX_SECONDS = 600.0
+MAX_FPS = 300.0  # the D435i's fastest depth mode
+MAX_RECORDED_FRAMES = 20_000
+MAX_STANDOFF_M = 3.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,8 +48,8 @@ def build_config(args: argparse.Namespace):
             raise ConfigError("--seed", args.seed, "must be >= 0")
         cfg = cfg.with_seed(args.seed)
     if args.wind_speed is not None:
-        if not args.wind_speed >= 0:
-            raise ConfigError("--wind-speed", args.wind_speed, "must be >= 0 m/s")
+        if not (math.isfinite(args.wind_speed) and args.wind_speed >= 0):
+            raise ConfigError("--wind-speed", args.wind_speed, "must be a finite number >= 0 m/s")
         cfg = dataclasses.replace(cfg, wind=dataclasses.replace(cfg.wind, mean_speed_mps=args.wind_speed))
     cam = cfg.camera
     if getattr(args, "resolution", None):
@@ -58,12 +64,17 @@ def run(args: argparse.Namespace) -> int:
     from sim.recording import record
     from sim.scene import Scene
 
-    if not args.seconds > 0:
-        raise ConfigError("--seconds", args.seconds, "must be > 0")
-    if not args.fps > 0:
-        raise ConfigError("--fps", args.fps, "must be > 0")
-    if not args.standoff_m > 0:
-        raise ConfigError("--standoff-m", args.standoff_m, "must be > 0")
+    if not (math.isfinite(args.seconds) and 0 < args.seconds <= MAX_SECONDS):
+        raise ConfigError("--seconds", args.seconds, f"must be in (0, {MAX_SECONDS:g}] simulated seconds")
+    if not (math.isfinite(args.fps) and 0 < args.fps <= MAX_FPS):
+        raise ConfigError("--fps", args.fps, f"must be in (0, {MAX_FPS:g}] frames per second")
+    if int(round(args.seconds * args.fps)) < 1:
+        raise ConfigError("--fps", args.fps, f"records no frame in {args.seconds:g} s: seconds x fps must be >= 1")
+    if int(round(args.seconds * args.fps)) > MAX_RECORDED_FRAMES:
+        raise ConfigError("--seconds", args.seconds, f"x --fps {args.fps:g} is more than {MAX_RECORDED_FRAMES} frames")
+    if not (math.isfinite(args.standoff_m) and 0 < args.standoff_m <= MAX_STANDOFF_M):
+        raise ConfigError("--standoff-m", args.standoff_m,
+                          f"must be in (0, {MAX_STANDOFF_M:g}] m (the D435i's depth range ends at 6 m)")
     t0 = time.perf_counter()
     scene = Scene(build_config(args))
     if args.shoot is not None and not 0 <= args.shoot < len(scene.shoot_ids):

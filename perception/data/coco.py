@@ -82,6 +82,10 @@ def _instance_from_annotation(ann: dict, where: str) -> Instance:
         raise DatasetError(f"{where}: bad bbox or keypoints ({exc!r})") from None
     if flat.shape != (3 * NUM_KEYPOINTS,):
         raise DatasetError(f"{where}: keypoints has {flat.size} values, expected {3 * NUM_KEYPOINTS}")
+    if not (np.isfinite([x, y, w, h]).all() and np.isfinite(flat).all()):
+        raise DatasetError(f"{where}: non-finite bbox or keypoint value")
+    if w < 0 or h < 0:
+        raise DatasetError(f"{where}: bbox width and height must be >= 0, got {w:g} x {h:g}")
     triples = flat.reshape(NUM_KEYPOINTS, 3)
     area = ann.get("area")
     box_area = w * h

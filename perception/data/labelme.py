@@ -250,10 +250,13 @@ def import_labelme(
     src = Path(src_dir)
     if not src.is_dir():
         raise DatasetError(f"src_dir={str(src)!r}: not a folder")
+    sources = sorted(src.rglob("*.json"))
+    if not sources:
+        raise DatasetError(f"src_dir={str(src)!r}: holds no Labelme *.json file")
     converted: list[str] = []
     skipped: list[SkippedFile] = []
     with DatasetWriter(out_dir, imgsz, splits, image_format=image_format, overwrite=overwrite) as writer:
-        for json_path in sorted(src.rglob("*.json")):
+        for json_path in sources:
             rel = json_path.relative_to(src).as_posix()
             try:
                 writer.add(read_labelme(json_path, src, config))

@@ -61,10 +61,15 @@ def parse_yolo_line(line: str, width: int, height: int, where: str) -> Instance:
         raise DatasetError(f"{where}: {values.size} columns, expected {COLUMNS}")
     if values[0] != CLASS_ID:
         raise DatasetError(f"{where}: class {values[0]:g}, expected {CLASS_ID}")
-    if values[1:].min() < 0 or values[1:].max() > 2:
-        raise DatasetError(f"{where}: values outside [0, 1] (visibility up to 2)")
-    cx, cy, w, h = values[1:5] * [width, height, width, height]
+    if not np.isfinite(values).all():
+        raise DatasetError(f"{where}: non-finite value in {line!r}")
     triples = values[5:].reshape(NUM_KEYPOINTS, 3)
+    coords = np.concatenate([values[1:5], triples[:, :2].ravel()])
+    if coords.min() < 0 or coords.max() > 1:
+        raise DatasetError(f"{where}: coordinates outside [0, 1] (normalised by the image size)")
+    if not np.isin(triples[:, 2], (0, 1, 2)).all():
+        raise DatasetError(f"{where}: keypoint visibility must be 0, 1 or 2")
+    cx, cy, w, h = values[1:5] * [width, height, width, height]
     keypoints = triples[:, :2] * [width, height]
     return Instance(np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2]), keypoints, triples[:, 2])
 

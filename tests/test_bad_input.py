@@ -1,0 +1,106 @@
+"""Bad input through the real `teasim` entry point: a non-zero exit, no traceback, and a message that names
+the flag, the config key or the file (issue 13). Library-level cases for label files follow."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+
+from harvest.cli import main
+
+CI = "assets/scenes/ci.toml"
+
+
+def _toml(tmp_path, text: str) -> str:
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    return str(f)
+
+
+def _binary(tmp_path) -> str:
+    f = tmp_path / "binary.toml"
+    f.write_bytes(bytes(range(256)) * 4)
+    return str(f)
+
+
+def _empty_dir(tmp_path) -> str:
+    (tmp_path / "empty").mkdir()
+    return str(tmp_path / "empty")
+
+
+CASES = [
+    # teasim scene: runaway or impossible sizes
+    ("scene-seconds-inf", lambda t: ["scene", "--seconds", "inf"], "--seconds"),
+    ("scene-seconds-huge", lambda t: ["scene", "--seconds", "1e6"], "--seconds"),
+    ("scene-no-frame", lambda t: ["scene", "--seconds", "1", "--fps", "0.4"], "--fps"),
+    ("scene-fps-huge", lambda t: ["scene", "--fps", "1e6"], "--fps"),
+    ("scene-standoff-1e6", lambda t: ["scene", "--standoff-m", "1e6"], "--standoff-m"),
+    ("scene-wind-inf", lambda t: ["scene", "--wind-speed", "inf"], "--wind-speed"),
+    ("scene-seed-negative", lambda t: ["scene", "--seed", "-1"], "--seed"),
+    # teasim episode: flags and config files
+    ("episode-frames-1e9", lambda t: ["episode", "--frames", "1000000000"], "--frames"),
+    ("episode-wind-inf-names-the-flag", lambda t: ["episode", "--wind-speed", "inf"], "--wind-speed"),
+    ("episode-binary-toml", lambda t: ["episode", "--config", _binary(t)], "binary.toml"),
+    ("episode-kp-length-1", lambda t: ["episode", "--config", _toml(t, "[arm]\nkp_nm_per_rad = [2000.0]\n")],
+     "arm.kp_nm_per_rad"),
+    ("episode-base-length-2", lambda t: ["episode", "--config", _toml(t, "[arm]\nbase_pos_m = [1.0, 2.0]\n")],
+     "arm.base_pos_m"),
+    ("episode-survey-strings", lambda t: ["episode", "--config", _toml(t, '[arm]\nsurvey_q_rad = ["a","b","c","d","e","f"]\n')],
+     "arm.survey_q_rad"),
+    ("episode-shadows-no", lambda t: ["episode", "--config", _toml(t, '[lighting]\nshadows = "no"\n')], "lighting.shadows"),
+    ("episode-n-modes-float", lambda t: ["episode", "--config", _toml(t, "[wind]\nn_modes = 1e8\n")], "wind.n_modes"),
+    ("episode-out-is-a-file", lambda t: ["episode", "--detector", "oracle", "--config", CI, "--targets", "1",
+                                         "--out", str(_file(t))], "taken"),
+    # teasim dataset
+    ("dataset-images-1e9", lambda t: ["dataset", "--images", "1000000000", "--out", str(t / "ds")], "--images"),
+    ("labelme-empty-folder", lambda t: ["dataset", "import-labelme", _empty_dir(t), "--out", str(t / "ds")],
+     "no Labelme"),
+    # teasim batch
+    ("batch-seeds-reversed", lambda t: ["batch", "--seeds", "9-3", "--out", str(t / "b")], "--seeds"),
+]
+
+
+def _file(tmp_path):
+    f = tmp_path / "taken"
+    f.write_text("precious")
+    return f
+
+
+@pytest.mark.parametrize("name, argv, needle", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_a_named_error_not_a_traceback(tmp_path, capsys, name, argv, needle):
+    args = argv(tmp_path)
+    if "--out" not in args:
+        args += ["--out", str(tmp_path / "out")]
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert needle in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "ds").exists()
+
+
+@pytest.mark.parametrize("line, words", [
+    ("0 0.5 0.5 1.5 0.2" + " 0.1 0.1 2" * 8, "outside [0, 1]"),  # a side in (1, 2] used to pass
+    ("0 nan 0.5 0.2 0.2" + " 0.1 0.1 2" * 8, "non-finite"),
+    ("0 0.5 0.5 0.2 0.2" + " 0.1 0.1 3" * 8, "visibility"),
+])
+def test_yolo_label_lines_name_file_and_line(tmp_path, line, words):
+    from perception.data.errors import DatasetError
+    from perception.data.yolo import load_yolo_labels
+
+    f = tmp_path / "img.txt"
+    f.write_text("0 0.5 0.5 0.2 0.2" + " 0.1 0.1 2" * 8 + "\n" + line + "\n")
+    with pytest.raises(DatasetError, match=r"img.txt:2: .*" + re.escape(words)):
+        load_yolo_labels(f, 640, 480)
+
+
+def test_coco_negative_width_names_the_annotation(tmp_path):
+    from perception.data.coco import load_coco
+    from perception.data.errors import DatasetError
+
+    f = tmp_path / "test.json"
+    f.write_text(json.dumps({"images": [{"id": 1, "file_name": "a.png", "width": 64, "height": 48}],
+                             "annotations": [{"image_id": 1, "bbox": [1, 1, -5, 4], "keypoints": [1, 1, 2] * 8}]}))
+    with pytest.raises(DatasetError, match=r"test.json: annotation 0: bbox width and height must be >= 0"):
+        load_coco(f)
