@@ -17,14 +17,15 @@ def ecs_tea_available() -> bool:
 # mAP@0.5(K) 0.685 on the fresh test set, below the 0.90 target). `--detector oracle` (ground truth +
 # 1 px noise) isolates fusion and control from perception.
 def resolve_detector(name: str | None) -> str:
-    """The detector name to use: None -> ECS-Tea (the oracle if its weights are missing); an unavailable or
-    unknown name -> ConfigError."""
+    """The detector name to use: None -> ECS-Tea; an unknown name, or ECS-Tea without its shipped weights,
+    -> ConfigError (never a silent fall-back to the oracle)."""
     if name is None:
-        return "ecs-tea" if ecs_tea_available() else "oracle"
+        name = "ecs-tea"
     if name not in DETECTORS:
         raise ConfigError("--detector", name, f"unknown detector; choose one of {', '.join(DETECTORS)}")
     if name == "ecs-tea" and not ecs_tea_available():
-        raise ConfigError("--detector", name, f"ECS-Tea weights {ECS_TEA_WEIGHTS} not found; use oracle")
+        raise ConfigError("--detector", name, f"the shipped ECS-Tea weights {ECS_TEA_WEIGHTS} are missing (an install "
+                                              "without assets/weights?); reinstall, or pass --detector oracle")
     return name
 
 

@@ -11,9 +11,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
+import assets
 from perception.detector import Detection, Detector, DetectorError
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent.parent / "assets" / "weights" / "ecs-tea.pt"
+DEFAULT_WEIGHTS = assets.path("weights/ecs-tea.pt")  # installed with the package (wheel or editable)
 
 
 class EcsTeaDetector(Detector):
