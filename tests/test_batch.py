@@ -51,15 +51,16 @@ def _grid(**kw) -> BatchGrid:
 
 
 def test_grid_cells_are_the_full_product_with_recorded_configs():
-    grid = _grid(seeds=(3, 4, 3), wind_speeds_mps=(0.0, 5.0), frames=(4, 6))
+    grid = _grid(seeds=(3, 4, 3), wind_speeds_mps=(0.0, 5.0), frames=(4, 6), approaches=("open-loop", "servo"))
     cells = grid.cells()
-    assert len(cells) == 2 * 2 * 2  # the repeated seed runs once
+    assert len(cells) == 2 * 2 * 2 * 2  # the repeated seed runs once
     assert len({c.key for c in cells}) == len(cells)
     for c in cells:
         cfg = EpisodeConfig.from_dict(c.config)
         assert cfg.scene.seed == cfg.scene.tree.seed == cfg.scene.wind.seed == c.settings["seed"]
         assert cfg.scene.wind.mean_speed_mps == c.settings["wind_speed_mps"]
         assert cfg.localization.frames == c.settings["frames"]
+        assert cfg.approach == c.settings["approach"]
         assert cfg.scene.tree.n_shoots == 8  # the base (CI scene) is kept
 
 
@@ -128,7 +129,7 @@ def _fake_record(key, seed, detector, wind, outcomes):
                         "cut": {"attempted": not note, "error_mm": 2.0 if ok else 15.0, "success": ok},
                         "cycle_time_s": 2.0, "arm_tree_contacts": 0, "note": note})
     settings = {"seed": seed, "detector": detector, "wind_speed_mps": wind, "frames": 10, "threshold_m": 0.01,
-                "fusion": "adaptive"}
+                "fusion": "adaptive", "approach": "open-loop"}
     metrics = {"pck": {"2": 0, "5": 1, "10": 1, "20": 1}, "oks_mean": 0.9, "pick_error_mm_median": 3.0,
                "detection_rate": 1, "localization_success_rate": 1, "cut_success_rate": 1,
                "harvest_success_rate": 1, "cycle_time_s_mean": 2.0, "arm_tree_contacts": 0, "in_scope_shoots": 3,
@@ -178,6 +179,7 @@ def test_outcome_names_the_reason_without_its_figures():
     (["--seeds", "0", "--detector", "yolo"], "--detector"),
     (["--seeds", "0", "--config", "no/such.toml"], "--config"),
     (["--seeds", "0", "--targets", "0"], "--targets"),
+    (["--seeds", "0", "--approach", "teleport"], "--approach"),
 ])
 def test_bad_flags_are_named(argv, needle, tmp_path, capsys):
     assert main(["batch", *argv, "--out", str(tmp_path / "b")]) == 2

@@ -13,13 +13,13 @@ from harvest.report import _jsonable
 from sim.errors import ConfigError
 
 # Swept settings, in the order they appear in keys, tables and summaries.
-SWEPT: tuple[str, ...] = ("detector", "wind_speed_mps", "frames", "threshold_m", "fusion")
+SWEPT: tuple[str, ...] = ("detector", "wind_speed_mps", "frames", "threshold_m", "fusion", "approach")
 MAX_CELLS = 100_000
 
 # EpisodeConfig field (as ConfigError names it) -> the batch flag that sets it.
 FIELD_FLAGS: dict[str, str] = {"frames": "--frames", "threshold_m": "--threshold-m", "fusion": "--fusion",
                                "mean_speed_mps": "--wind-speed", "seed": "--seeds", "detector": "--detector",
-                               "targets": "--targets"}
+                               "targets": "--targets", "approach": "--approach"}
 
 
 @dataclass(frozen=True)
@@ -40,12 +40,13 @@ def cell_key(settings: dict, config: dict) -> str:
     """A file-name-safe key: the swept settings in words plus the config digest."""
     s = settings
     return (f"{s['detector']}_w{s['wind_speed_mps']:g}_N{s['frames']}_T{s['threshold_m']:g}_{s['fusion']}"
-            f"_s{s['seed']:05d}_{config_digest(config)}")
+            f"_{s['approach']}_s{s['seed']:05d}_{config_digest(config)}")
 
 
 @dataclass(frozen=True)
 class BatchGrid:
-    """Seeds x wind speeds x detectors x N x T x fusion rules over `base` (empty tuple = the base's value)."""
+    """Seeds x wind speeds x detectors x N x T x fusion rules x approaches over `base` (empty tuple = the
+    base's value)."""
 
     base: EpisodeConfig = field(default_factory=EpisodeConfig)
     seeds: tuple[int, ...] = (0,)
@@ -54,6 +55,7 @@ class BatchGrid:
     frames: tuple[int, ...] = ()
     thresholds_m: tuple[float, ...] = ()
     fusion_rules: tuple[str, ...] = ()
+    approaches: tuple[str, ...] = ()
 
     def axes(self) -> dict[str, tuple]:
         """Each swept setting's values (the base's own value where none were given)."""
@@ -63,6 +65,7 @@ class BatchGrid:
                 "frames": self.frames or (b.localization.frames,),
                 "threshold_m": self.thresholds_m or (b.localization.threshold_m,),
                 "fusion": self.fusion_rules or (b.localization.rule,),
+                "approach": self.approaches or (b.approach,),
                 "seed": self.seeds}
 
     def size(self) -> int:
@@ -80,7 +83,8 @@ class BatchGrid:
                                                                         mean_speed_mps=settings["wind_speed_mps"]))
             loc = dataclasses.replace(b.localization, frames=settings["frames"], threshold_m=settings["threshold_m"],
                                       rule=settings["fusion"])
-            return dataclasses.replace(b, scene=scene, detector=settings["detector"], localization=loc)
+            return dataclasses.replace(b, scene=scene, detector=settings["detector"], localization=loc,
+                                       approach=settings["approach"])
         except ConfigError as exc:
             flag = FIELD_FLAGS.get(exc.field.rsplit(".", 1)[-1], exc.field)
             raise ConfigError(flag, exc.value, str(exc).split(": ", 1)[-1]) from None

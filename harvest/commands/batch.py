@@ -36,6 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="adaptive fusion thresholds T in metres (default 0.01)")
     p.add_argument("--fusion", nargs="+", default=None, metavar="RULE",
                    help=f"depth fusion rules (default adaptive; one of {' '.join(RULES)})")
+    p.add_argument("--approach", nargs="+", default=None, metavar="MODE",
+                   help="cut approaches: open-loop (move to the fused point, cut) and/or servo (wrist camera in "
+                        "the loop, cut in the blade window); default the episode's (open-loop)")
     p.add_argument("--targets", type=int, default=None, metavar="K",
                    help="shoots attempted per episode (default 10, or the config file's)")
     p.add_argument("--config", type=Path, default=None,
@@ -98,11 +101,15 @@ def build_grid(args: argparse.Namespace):
     """BatchGrid from the flags; every bad value raises ConfigError naming its flag, before anything runs."""
     from harvest.batch import BatchGrid
     from harvest.detectors import resolve_detector
+    from harvest.episode import APPROACHES
     from perception.fusion import RULES
 
     for rule in args.fusion or ():
         if rule not in RULES:
             raise ConfigError("--fusion", rule, f"unknown fusion rule; choose one of {', '.join(RULES)}")
+    for a in args.approach or ():
+        if a not in APPROACHES:
+            raise ConfigError("--approach", a, f"choose from {' '.join(APPROACHES)}")
     for n in args.frames or ():
         if n < 1:
             raise ConfigError("--frames", n, "N must be an integer >= 1")
@@ -118,7 +125,7 @@ def build_grid(args: argparse.Namespace):
     return BatchGrid(base=base, seeds=parse_seed_list(args.seeds),
                      wind_speeds_mps=tuple(float(w) for w in args.wind_speed or ()), detectors=detectors,
                      frames=tuple(args.frames or ()), thresholds_m=tuple(float(t) for t in args.threshold_m or ()),
-                     fusion_rules=tuple(args.fusion or ()))
+                     fusion_rules=tuple(args.fusion or ()), approaches=tuple(args.approach or ()))
 
 
 def make_backend(args: argparse.Namespace):
