@@ -381,8 +381,8 @@ class Episode:
     def _unreachable_note(self, truth: np.ndarray) -> str:
         """Why no plan reaches the fused point: the true point out of reach too (the scorer's check, own IK
         stream), or a localization error that moved the point out of reach."""
-        if not np.isfinite(truth).all():
-            return "out of reach; not a shoot"
+        if not np.isfinite(truth).all():  # not a shoot: nothing to compare with (stop() says so)
+            return "out of reach"
         rng = np.random.default_rng(np.random.SeedSequence([self.config.ik.seed, 0x0A7E, self.frame_index]))
         reachable = self._plan(truth[PICK_INDEX], truth[PICK_INDEX - 1] - truth[PICK_INDEX], rng=rng) is not None
         return ("fused pick point out of reach (the true one is reachable: a localization error)" if reachable
