@@ -1,21 +1,8 @@
-"""Named exceptions of the simulator."""
+"""Named exceptions of the simulator; the shared ones are perception.errors' (re-exported here)."""
 
+from perception.errors import ConfigError, RecordingError, TeasimError
 
-class TeasimError(Exception):
-    """Base class of every error teasim raises on purpose."""
-
-
-class ConfigError(TeasimError, ValueError):
-    """A configuration field holds a bad value; the message names the field."""
-
-    def __init__(self, field: str, value: object, reason: str) -> None:
-        self.field = field
-        self.value = value
-        super().__init__(f"{field}={value!r}: {reason}")
-
-
-class RecordingError(TeasimError):
-    """A recording folder is missing files or holds malformed ones."""
+__all__ = ["ConfigError", "RecordingError", "SimulationError", "TeasimError"]
 
 
 class SimulationError(TeasimError):

@@ -158,7 +158,7 @@ def summary_markdown(summary: list[dict]) -> str:
         hist = "; ".join(f"{k}: {v}" for k, v in g["outcomes"].items()) or "no targets"
         lines.append(f"- {label}: {hist}")
         if g["errors"]:
-            lines.append(f"  - failed episodes: " + "; ".join(f"{k}: {v}" for k, v in g["errors"].items()))
+            lines.append("  - failed episodes: " + "; ".join(f"{k}: {v}" for k, v in g["errors"].items()))
     return "\n".join(lines) + "\n"
 
 

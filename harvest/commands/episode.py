@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 import time
@@ -120,7 +119,7 @@ def summary_table(report: dict) -> str:
     for name, ours, ref in comparison_rows(m):
         lines.append(f"{name:<28} {ours:>10} {ref:>15}")
     pck = m["pck"]
-    lines.append(f"PCK@2/5/10/20 mm: " + " / ".join(fmt(pck[k], ".3f") for k in ("2", "5", "10", "20"))
+    lines.append("PCK@2/5/10/20 mm: " + " / ".join(fmt(pck[k], ".3f") for k in ("2", "5", "10", "20"))
                  + f"   OKS mean {fmt(m['oks_mean'], '.3f')}   median pick error {fmt(m['pick_error_mm_median'], '.2f')} mm"
                  + f"   arm-tree contacts {m['arm_tree_contacts']}")
     tm = report["timing"]

@@ -1,0 +1,18 @@
+"""Named exceptions shared by every layer (perception at the bottom; the simulator and harvest reuse them)."""
+
+
+class TeasimError(Exception):
+    """Base class of every error teasim raises on purpose."""
+
+
+class ConfigError(TeasimError, ValueError):
+    """A configuration field holds a bad value; the message names the field."""
+
+    def __init__(self, field: str, value: object, reason: str) -> None:
+        self.field = field
+        self.value = value
+        super().__init__(f"{field}={value!r}: {reason}")
+
+
+class RecordingError(TeasimError):
+    """A recording folder is missing files or holds malformed ones."""
