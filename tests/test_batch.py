@@ -212,3 +212,13 @@ def test_episode_toml_config_sets_nested_sections(tmp_path):
     cfg = base_config(f, None)
     assert (cfg.targets, cfg.detector, cfg.scene.tree.n_shoots, cfg.localization.frames) == (3, "oracle", 5, 7)
     assert base_config(f, 2).targets == 2
+
+
+def test_a_cell_in_flight_at_two_worker_deaths_is_recorded_the_rest_run_again():
+    cells = [Cell(k, {}, {}) for k in ("a", "b", "c", "d")]
+    deaths, results = {}, []
+    again = LocalBackend._after_death(cells[:2], list(reversed(cells[2:])), results.append, deaths)
+    assert [c.key for c in again] == ["a", "b", "c", "d"] and results == []
+    again = LocalBackend._after_death([cells[0]], list(reversed(again[1:])), results.append, deaths)
+    assert [c.key for c in again] == ["b", "c", "d"]
+    assert [(r["key"], r["status"]) for r in results] == [("a", "error")] and "died twice" in results[0]["error"]

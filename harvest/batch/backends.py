@@ -52,26 +52,49 @@ class LocalBackend(Backend):
             pending = self._run_pool(pending, on_result, deaths)
 
     def _run_pool(self, cells: list[Cell], on_result: OnResult, deaths: dict[str, int]) -> list[Cell]:
+        """Run cells keeping at most `workers` in flight; after a worker death the in-flight cells (and
+        only those) are charged one death and returned with the rest for a fresh pool."""
         ctx = mp.get_context("spawn")  # no GL context or torch thread pool inherited through fork
-        left: list[Cell] = []
+        queue = list(reversed(cells))
         with cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx) as pool:
-            futures = {pool.submit(run_cell, c.key, c.config, self.threads): c for c in cells}
+            running: dict[cf.Future, Cell] = {}
             try:
-                for fut in cf.as_completed(futures):
-                    cell = futures[fut]
-                    try:
-                        on_result(fut.result())
-                    except BrokenProcessPool:
-                        deaths[cell.key] = deaths.get(cell.key, 0) + 1
-                        if deaths[cell.key] >= 2:
-                            on_result({"key": cell.key, "status": "error", "wall_s": float("nan"),
-                                       "error": "the worker process died twice running this episode"})
-                        else:
-                            left.append(cell)
+                while queue or running:
+                    while queue and len(running) < self.workers:
+                        cell = queue.pop()
+                        running[pool.submit(run_cell, cell.key, cell.config, self.threads)] = cell
+                    done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+                    broken = []
+                    for fut in done:
+                        cell = running.pop(fut)
+                        try:
+                            result = fut.result()
+                        except BrokenProcessPool:
+                            broken.append(cell)
+                            continue
+                        on_result(result)
+                    if broken:  # every cell still in flight died with the pool
+                        in_flight = broken + list(running.values())
+                        return self._after_death(in_flight, queue, on_result, deaths)
             except BaseException:
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
-        return left
+        return []
+
+    @staticmethod
+    def _after_death(in_flight: list[Cell], queue: list[Cell], on_result: OnResult,
+                     deaths: dict[str, int]) -> list[Cell]:
+        """Charge each in-flight cell a death; one in flight at two deaths is recorded as failed, the others
+        (then the queue, in order) are returned to run again."""
+        retry = []
+        for cell in in_flight:
+            deaths[cell.key] = deaths.get(cell.key, 0) + 1
+            if deaths[cell.key] >= 2:
+                on_result({"key": cell.key, "status": "error", "wall_s": float("nan"),
+                           "error": "the worker process died twice while running this episode"})
+            else:
+                retry.append(cell)
+        return retry + list(reversed(queue))
 
 
 class RayBackend(Backend):
