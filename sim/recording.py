@@ -32,7 +32,8 @@ def write_json_atomic(path: Path, data: object) -> None:
 
 def frame_entry(index: int, frame: Frame) -> dict:
     """The ground_truth.json entry of one frame."""
-    return {"index": index, "t": round(frame.t, 6), "T_world_camera": np.round(frame.T_world_camera, 7).tolist(),
+    # The pose at full precision: a rounded rotation is no longer orthonormal (1e-7 off).
+    return {"index": index, "t": round(frame.t, 6), "T_world_camera": frame.T_world_camera.tolist(),
             "shoots": frame.truth.to_json() if frame.truth is not None else []}
 
 

@@ -35,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ideal-depth", action="store_true", help="noise-free depth (control)")
     p.add_argument("--out", type=Path, default=Path("runs/scene"), help="output folder (default runs/scene)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.add_argument("--bag", type=Path, default=None, metavar="PATH.db3|PATH.mcap",
+                   help="also write the recording as a ROS 2 bag folder (realsense-ros topics, CameraInfo, /tf; "
+                        "sqlite3 or MCAP storage by the suffix), readable without ROS (docs/real-camera.md)")
     p.set_defaults(func=run)
 
 
@@ -75,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.standoff_m) and 0 < args.standoff_m <= MAX_STANDOFF_M):
         raise ConfigError("--standoff-m", args.standoff_m,
                           f"must be in (0, {MAX_STANDOFF_M:g}] m (the D435i's depth range ends at 6 m)")
+    if args.bag is not None and (args.bag.suffix not in (".db3", ".mcap") or args.bag.exists()):
+        raise ConfigError("--bag", str(args.bag), "must be a new path ending in .db3 or .mcap")
     t0 = time.perf_counter()
     scene = Scene(build_config(args))
     if args.shoot is not None and not 0 <= args.shoot < len(scene.shoot_ids):
@@ -88,6 +93,12 @@ def run(args: argparse.Namespace) -> int:
     with tqdm(total=n, desc="recording", unit="frame", disable=not sys.stderr.isatty()) as bar:
         out = record(scene, args.out, args.seconds, args.fps, overwrite=args.overwrite,
                      progress=lambda k, _: bar.update(1))
+    if args.bag is not None:
+        from perception.sources.recording import RecordingSource
+        from perception.sources.rosbag import write_bag
+
+        write_bag(RecordingSource(out), args.bag)
     wall = time.perf_counter() - t0
-    print(f"wrote {n} frames of seed {scene.config.seed} (aimed at shoot {i}) to {out} in {wall:.1f} s")
+    print(f"wrote {n} frames of seed {scene.config.seed} (aimed at shoot {i}) to {out}"
+          + (f" and {args.bag}" if args.bag else "") + f" in {wall:.1f} s")
     return 0
