@@ -34,6 +34,7 @@ from sim.tree_builder import TREE_CONAFFINITY, TREE_CONTYPE, TreeHandles, add_tr
 from sim.wind import WindConfig, WindField, cross, drag_forces
 
 FREE_CAMERA = "free_cam"
+MAX_ARM_GAP_M = 2.0
 BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
 
@@ -53,6 +54,12 @@ class SceneConfig:
     def __post_init__(self) -> None:
         V.non_negative_int("seed", self.seed)
         V.in_range("timestep_s", self.timestep_s, 1e-4, 0.005)
+        # The trunk stands at the origin; an arm (reach about 1 m) farther out than this never meets the canopy.
+        reach = self.tree.canopy_radius_m + MAX_ARM_GAP_M
+        if math.hypot(self.arm.base_pos_m[0], self.arm.base_pos_m[1]) > reach:
+            raise ConfigError("arm.base_pos_m", self.arm.base_pos_m,
+                              f"is more than {reach:g} m from the trunk (canopy radius + {MAX_ARM_GAP_M:g} m): "
+                              "the arm could not reach a single shoot")
 
     def with_seed(self, seed: int) -> "SceneConfig":
         """The same scene recipe with every random draw keyed to seed."""

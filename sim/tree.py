@@ -16,6 +16,9 @@ from sim import validate as V
 from sim.errors import ConfigError
 
 
+MAX_STEM_RADIUS_M = 0.005  # a tender "one bud, three leaves" stem is 1-3 mm thick
+
+
 @dataclass(frozen=True)
 class TreeConfig:
     """Parameters of one procedurally generated arbor tea tree."""
@@ -60,8 +63,11 @@ class TreeConfig:
         V.ordered_pair("tree.twig_length_m", self.twig_length_m, 0.02, 2.0)
         V.positive("tree.twig_base_radius_m", self.twig_base_radius_m)
         V.positive("tree.twig_tip_radius_m", self.twig_tip_radius_m)
+        if self.twig_tip_radius_m > self.twig_base_radius_m:
+            raise ConfigError("tree.twig_tip_radius_m", self.twig_tip_radius_m,
+                              f"a twig tapers: the tip cannot be thicker than its base ({self.twig_base_radius_m} m)")
         V.positive_int("tree.twig_segments", self.twig_segments)
-        V.positive("tree.shoot_stem_radius_m", self.shoot_stem_radius_m)
+        V.in_range("tree.shoot_stem_radius_m", self.shoot_stem_radius_m, 1e-4, MAX_STEM_RADIUS_M)
         V.positive("tree.wood_youngs_modulus_pa", self.wood_youngs_modulus_pa)
         V.positive("tree.wood_density_kgm3", self.wood_density_kgm3)
         V.positive("tree.shoot_youngs_modulus_pa", self.shoot_youngs_modulus_pa)

@@ -46,10 +46,10 @@ def in_range(field: str, value: float, lo: float, hi: float) -> float:
 
 
 def positive_int(field: str, value: int) -> int:
-    """Require an integer >= 1."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+    """Require an integer >= 1 (numpy integers included, booleans not: the same rule as non_negative_int)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ConfigError(field, value, "must be an integer >= 1")
-    return value
+    return int(value)
 
 
 def non_negative_int(field: str, value: int) -> int:

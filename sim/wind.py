@@ -21,6 +21,10 @@ import numpy as np
 from sim import validate as V
 
 
+# Beyond a strong gale the quadratic leaf drag with fixed coefficients (and an intact canopy) is no model.
+MAX_WIND_MPS = 25.0
+
+
 @dataclass(frozen=True)
 class WindConfig:
     """Mean wind, turbulence and drag coefficients."""
@@ -43,7 +47,7 @@ class WindConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        V.non_negative("wind.mean_speed_mps", self.mean_speed_mps)
+        V.in_range("wind.mean_speed_mps", self.mean_speed_mps, 0.0, MAX_WIND_MPS)
         V.finite("wind.direction_deg", self.direction_deg)
         V.in_range("wind.turbulence_intensity", self.turbulence_intensity, 0.0, 2.0)
         V.one_of("wind.gust_spectrum", self.gust_spectrum, ("kaimal", "von_karman"))

@@ -104,3 +104,15 @@ def test_coco_negative_width_names_the_annotation(tmp_path):
                              "annotations": [{"image_id": 1, "bbox": [1, 1, -5, 4], "keypoints": [1, 1, 2] * 8}]}))
     with pytest.raises(DatasetError, match=r"test.json: annotation 0: bbox width and height must be >= 0"):
         load_coco(f)
+
+
+@pytest.mark.parametrize("toml, key", [
+    ("[wind]\nmean_speed_mps = 1e6\n", "wind.mean_speed_mps"),
+    ("[tree]\nshoot_stem_radius_m = 5.0\n", "tree.shoot_stem_radius_m"),
+    ("[tree]\ntwig_tip_radius_m = 0.009\n", "tree.twig_tip_radius_m"),
+    ("[arm]\nbase_pos_m = [1000.0, 0.0, 1.6]\n", "arm.base_pos_m"),
+])
+def test_physically_impossible_scenes_are_refused_before_building(tmp_path, capsys, toml, key):
+    assert main(["episode", "--config", _toml(tmp_path, toml), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert key in err and "Traceback" not in err
