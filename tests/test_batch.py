@@ -166,6 +166,7 @@ def test_outcome_names_the_reason_without_its_figures():
     t = {"cut": {"success": False, "attempted": True}, "note": ""}
     assert outcome(t) == "cut missed"
     assert outcome({**t, "note": "gate miss (41 px)"}) == "gate miss"
+    assert outcome({**t, "note": "gate miss: the fused pick point left the gate"}) == "gate miss"
     assert outcome({**t, "cut": {"success": True, "attempted": True}}) == "harvested"
 
 

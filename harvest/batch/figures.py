@@ -56,18 +56,19 @@ def write_figures(summary: list[dict], out: Path) -> list[Path]:
     plt.close(fig)
 
     reasons = sorted({r for g in summary for r in g["outcomes"]}, key=lambda r: (r != HARVESTED, r))
-    fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(summary) + 1.8))
+    fig, ax = plt.subplots(figsize=(10.0, 0.5 * len(summary) + 1.8))
     names = [f"{_label(g['settings'], varying)}, {g['settings']['wind_speed_mps']:g} m/s" for g in summary]
     left = [0.0] * len(summary)
-    cmap = plt.get_cmap("tab10")
+    failure_colours = [c for c in plt.get_cmap("tab10").colors if c != plt.get_cmap("tab10").colors[2]]  # no green
     for i, reason in enumerate(reasons):
         n = [g["outcomes"].get(reason, 0) for g in summary]
-        ax.barh(names, n, left=left, color="tab:green" if reason == HARVESTED else cmap((i + 1) % 10), label=reason)
+        colour = "tab:green" if reason == HARVESTED else failure_colours[(i - 1) % len(failure_colours)]
+        ax.barh(names, n, left=left, color=colour, label=reason)
         left = [a + b for a, b in zip(left, n)]
     ax.set_xlabel("targets")
     ax.set_title("Outcome of every target")
     ax.invert_yaxis()
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     paths.append(out / "outcomes.png")
     _save(fig, paths[1])

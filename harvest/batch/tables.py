@@ -29,12 +29,13 @@ TARGET_COLUMNS: tuple[str, ...] = (
 
 
 def outcome(target: dict) -> str:
-    """'harvested', or the reason a report target was not: its note without the figures in brackets
-    ("cut missed (14.5 mm)" -> "cut missed"), else 'cut missed'."""
+    """'harvested', or the reason a report target was not: its note without the figures in brackets or the
+    explanation after a colon ("cut missed (14.5 mm)" -> "cut missed", "gate miss: ..." -> "gate miss"),
+    else 'cut missed'."""
     if target["cut"]["success"]:
         return HARVESTED
     if target.get("note"):
-        return target["note"].split(" (")[0]
+        return target["note"].split(" (")[0].split(": ")[0]
     return CUT_MISSED if target["cut"]["attempted"] else "not attempted"
 
 
