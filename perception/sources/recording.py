@@ -13,9 +13,11 @@ from perception.recording import Recording
 
 
 class RecordingSource:
-    """Frames of a recording folder in order, with the camera pose of each (ground truth is not read)."""
+    """Frames of a recording folder in order, with the camera pose of each; with `with_truth` each frame's
+    meta is its ground_truth.json entry (for scoring and the oracle detector), else just its index."""
 
-    def __init__(self, root: str | Path) -> None:
+    def __init__(self, root: str | Path, with_truth: bool = False) -> None:
+        self.with_truth = with_truth
         self.recording = Recording.open(root)
         self.intrinsics = Intrinsics.from_json(self.recording.camera)
         self.depth_units_m = float(self.recording.camera.get("depth_scale", 0.001))
@@ -25,5 +27,6 @@ class RecordingSource:
 
     def __iter__(self) -> Iterator[RGBDFrame]:
         for k, (entry, rgb, depth) in enumerate(self.recording.iter_frames()):
+            meta = {**entry, "index": k} if self.with_truth else {"index": k}
             yield RGBDFrame(float(entry["t"]), rgb, depth, self.intrinsics, self.depth_units_m,
-                            np.asarray(entry["T_world_camera"], float), {"index": k})
+                            np.asarray(entry["T_world_camera"], float), meta)

@@ -1,0 +1,143 @@
+"""`teasim localize`: the one localization pipeline on any frame source -> keypoints.json (and PCK/OKS with truth)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+from sim.errors import ConfigError
+
+SOURCES = "recording:DIR | bag:PATH (.db3/.mcap folder) | realsense[:SERIAL] | realsense-file:FILE.db3"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the `localize` subcommand."""
+    p = sub.add_parser("localize", help="localize shoots' 3-D keypoints on a recording, a ROS 2 bag or a RealSense",
+                       description="Split the source's frames into windows of N, detect shoots at each window's first "
+                                   "frame, follow their keypoints, fuse depth (the episode's pipeline) and write "
+                                   "keypoints.json: per window and shoot the 8 fused keypoints in the camera frame "
+                                   "(and the world frame when the source has poses), sigma and valid frames. On a "
+                                   "simulator recording the ground truth adds pick error, PCK and OKS.")
+    p.add_argument("--source", required=True, help=SOURCES)
+    p.add_argument("--detector", default="ecs-tea", help="ecs-tea (shipped weights; default) or oracle (recordings)")
+    p.add_argument("--frames", type=int, default=10, metavar="N", help="window length in frames (default 10)")
+    p.add_argument("--threshold-m", type=float, default=0.01, metavar="T", help="adaptive threshold T, m (0.01)")
+    p.add_argument("--fusion", default=None, metavar="RULE", help="fusion rule (default: the pipeline's)")
+    p.add_argument("--max-windows", type=int, default=None, metavar="W", help="stop after W windows (live cameras)")
+    p.add_argument("--out", type=Path, default=Path("runs/localize"), help="output folder (default runs/localize)")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier keypoints.json in --out")
+    p.set_defaults(func=run)
+
+
+def open_source(spec: str):
+    """(FrameSource, camera.json dict or None, has_truth) for a --source value."""
+    from perception.sources.realsense import RealSenseSource
+    from perception.sources.recording import RecordingSource
+    from perception.sources.rosbag import BagSource
+
+    kind, _, arg = spec.partition(":")
+    if kind == "recording":
+        if not Path(arg).is_dir():
+            raise ConfigError("--source", spec, "no such recording folder")
+        src = RecordingSource(arg, with_truth=True)
+        return src, src.recording.camera, True
+    if kind == "bag":
+        return BagSource(arg), None, False
+    if kind == "realsense":
+        return RealSenseSource(arg or None), None, False
+    if kind == "realsense-file":
+        return RealSenseSource(playback=arg), None, False
+    raise ConfigError("--source", spec, f"must be one of {SOURCES}")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Validate, localize window by window, write keypoints.json."""
+    import dataclasses
+
+    import numpy as np
+
+    from harvest.output import staged_output
+    from perception.localize import make_detector
+    from perception.localize_frames import camera_model, localize_window, score_against_truth, windows
+    from perception.metrics3d import pck
+    from perception.pipeline import LocalizeConfig
+    from sim.recording import write_json_atomic
+
+    if not 1 <= args.frames <= 900:
+        raise ConfigError("--frames", args.frames, "N must be an integer in [1, 900]")
+    if not (math.isfinite(args.threshold_m) and args.threshold_m >= 0):
+        raise ConfigError("--threshold-m", args.threshold_m, "must be a finite number >= 0 (metres)")
+    if args.max_windows is not None and args.max_windows < 1:
+        raise ConfigError("--max-windows", args.max_windows, "must be an integer >= 1")
+    try:
+        config = LocalizeConfig(frames=args.frames, threshold_m=args.threshold_m)
+        if args.fusion:
+            config = dataclasses.replace(config, rule=args.fusion)
+    except ConfigError as exc:
+        raise ConfigError("--fusion" if args.fusion else "--frames", exc.value, str(exc)) from None
+    source, camera_json, has_truth = open_source(args.source)
+    if args.detector == "oracle" and not has_truth:
+        raise ConfigError("--detector", "oracle", "needs ground truth: only a recording:DIR source has it")
+    detector = make_detector(args.detector)
+    t0 = time.perf_counter()
+    out_windows, errors, oks_values = [], [], []
+    camera = None
+    for win in windows(source, args.frames, args.max_windows):
+        camera = camera or camera_model(win, camera_json)
+        res = localize_window(win, detector, config, camera)
+        cam_pts, f = res.camera_points(), res.fused
+        entry = {"t_s": round(res.t_s, 6), "frame_meta": {k: v for k, v in win[-1].meta.items() if k == "index"},
+                 "shoots": []}
+        scored = None
+        if has_truth:
+            truth = np.array([s["keypoints_world"] for s in win[-1].meta["shoots"]], float).reshape(-1, 8, 3)
+            scored = score_against_truth(res, truth)["matches"]
+        for s, det in enumerate(res.detections):
+            shoot = {"score": round(float(det.score), 4),
+                     "keypoints_camera_m": np.round(cam_pts[s], 7).tolist(),
+                     "keypoints_world_m": None if res.T_world_camera is None else np.round(f.world[s], 7).tolist(),
+                     "sigma_m": np.round(f.sigma_m[s], 7).tolist(), "valid_frames": f.n_used[s].astype(int).tolist(),
+                     "status": [str(x) for x in f.status_names()[s]]}
+            if scored is not None:
+                m = scored[s]
+                shoot["truth"] = None if m is None else {
+                    "pick_error_mm": round(float(m["errors_mm"][7]), 3), "oks": round(m["oks"], 4),
+                    "errors_mm": np.round(m["errors_mm"], 3).tolist()}
+                if m is not None:
+                    errors.append(m["errors_mm"])
+                    oks_values.append(m["oks"])
+            shoot = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in shoot.items()}
+            entry["shoots"].append(shoot)
+        out_windows.append(entry)
+    if not out_windows:
+        raise ConfigError("--source", args.source, f"gave fewer than {args.frames} frames: no window to localize")
+    report = {"source": args.source, "detector": args.detector, "frames": args.frames, "fusion": config.rule,
+              "windows": out_windows}
+    if has_truth:
+        e = np.array(errors, float).reshape(-1, 8)
+        report["metrics"] = {"matched_shoots": len(e),
+                             "pick_pck_5_10mm": [float(x) for x in pck(np.nan_to_num(e[:, 7], nan=np.inf), [5, 10])]
+                             if len(e) else None,
+                             "pick_error_mm_median": float(np.nanmedian(e[:, 7])) if np.isfinite(e[:, 7]).any() else None,
+                             "oks_mean": float(np.mean(oks_values)) if oks_values else None}
+    report = _finite(report)
+    with staged_output(args.out, ("keypoints.json",), args.overwrite) as build:
+        write_json_atomic(build / "keypoints.json", report)
+    n = sum(len(w["shoots"]) for w in out_windows)
+    print(f"{len(out_windows)} windows, {n} shoot estimates -> {args.out / 'keypoints.json'} "
+          f"({time.perf_counter() - t0:.1f} s)" + (f"; {report['metrics']}" if has_truth else ""), file=sys.stderr)
+    return 0
+
+
+def _finite(obj):
+    """NaN and inf as JSON null, recursively."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
