@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from perception.deproject import Intrinsics
 from sim import validate as V
 from sim.errors import ConfigError
 
@@ -87,17 +88,11 @@ class CameraConfig:
 
 
 @dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics with RealSense field names (pixel centres at integer coordinates)."""
+class CameraIntrinsics(Intrinsics):
+    """The simulated colour camera: perception's one camera model (RealSense field names, pixel centres at
+    integer coordinates) with the simulator's constructor, K, field of view and camera.json writer."""
 
-    width: int
-    height: int
-    fx: float
-    fy: float
-    ppx: float
-    ppy: float
-    model: str = "inverse_brown_conrady"
-    coeffs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    model: str = "inverse_brown_conrady"  # what the D435i's colour stream reports
 
     @classmethod
     def from_config(cls, cfg: CameraConfig) -> "CameraIntrinsics":
