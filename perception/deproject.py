@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from sim.errors import ConfigError
+from perception.errors import ConfigError
 
 MODELS: tuple[str, ...] = ("none", "brown_conrady", "inverse_brown_conrady", "kannala_brandt4")
 # rs.distortion members that rsutil.h cannot invert (no undistortion / project and deproject disagree).

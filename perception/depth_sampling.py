@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from perception.fusion import median_of_valid
-from sim.errors import ConfigError
+from perception.errors import ConfigError
 
 
 class SamplingError(ConfigError):

@@ -13,8 +13,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from sim.errors import ConfigError
-from sim.keypoints import NUM_KEYPOINTS, VIS_PARTLY_OCCLUDED, VIS_VISIBLE
+from perception.errors import ConfigError
+from perception.keypoints import NUM_KEYPOINTS, VIS_PARTLY_OCCLUDED, VIS_VISIBLE
 
 # Keypoint confidence the oracle reports per COCO visibility flag (0 -> not detected).
 ORACLE_CONF = {VIS_VISIBLE: 1.0, VIS_PARTLY_OCCLUDED: 0.5}

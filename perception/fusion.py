@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sim.errors import ConfigError
+from perception.errors import ConfigError
 
 RULES: tuple[str, ...] = ("single", "mean", "median", "adaptive", "adaptive-scaled", "rs-temporal")
 ARRAY_RULES: tuple[str, ...] = RULES[:-1]  # the rules fuse_depth handles; rs-temporal needs frames

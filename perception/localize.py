@@ -38,8 +38,8 @@ from perception.pipeline import (CameraModel, FusedKeypoints, LocalizeConfig, Lo
                                  check_frames, check_rule, check_threshold, frame_keypoints, fuse_window, sample_frames)
 from perception.rs_temporal import RsTemporalFilter, rs_temporal_sample
 from perception.tracking import TrackResult, consistency_mask, mean_keypoint_distance
-from sim.keypoints import NUM_KEYPOINTS
-from sim.recording import Recording
+from perception.keypoints import NUM_KEYPOINTS
+from perception.recording import Recording
 
 DETECTORS: tuple[str, ...] = ("oracle", "ecs-tea")  # names `make_detector` builds
 MATCH_GATE_PX = 20.0  # farthest mean keypoint distance at which a detection is taken for a ground-truth shoot

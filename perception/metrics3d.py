@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.errors import ConfigError
-from sim.keypoints import KEYPOINT_NAMES, PICK_INDEX
+from perception.errors import ConfigError
+from perception.keypoints import KEYPOINT_NAMES, PICK_INDEX
 
 BUD_TIP_INDEX = KEYPOINT_NAMES.index("bud_tip")
 

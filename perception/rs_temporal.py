@@ -23,7 +23,7 @@ import numpy as np
 
 from perception.deproject import Intrinsics
 from perception.depth_sampling import sample_depth
-from sim.errors import ConfigError, TeasimError
+from perception.errors import ConfigError, TeasimError
 
 
 class RsTemporalError(TeasimError):

@@ -19,7 +19,6 @@ keypoints that were localized, with the share missed reported beside it.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import math
 from dataclasses import dataclass, field
@@ -38,9 +37,9 @@ from perception.pipeline import DEPTH_SAMPLINGS, KEYPOINT_SOURCES, PIPELINE_RULE
 from perception.metrics3d import DEFAULT_OKS_K, keypoint_errors_mm, oks, pck, shoot_scale_mm
 from perception.rs_temporal import RsTemporalConfig, RsTemporalFilter
 from perception.tracking import TrackerConfig
-from sim.errors import ConfigError
-from sim.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PICK_INDEX, SKELETON
-from sim.recording import Recording
+from perception.errors import ConfigError
+from perception.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PICK_INDEX, SKELETON
+from perception.recording import Recording
 
 THRESHOLD_RULES: tuple[str, ...] = ("adaptive", "adaptive-scaled")  # the rules T changes
 CSV_PCK_MM: tuple[float, ...] = (2.0, 5.0, 10.0, 20.0)

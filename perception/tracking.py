@@ -26,8 +26,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from perception.fusion import median_of_valid
-from sim.errors import ConfigError
-from sim.keypoints import NUM_KEYPOINTS
+from perception.errors import ConfigError
+from perception.keypoints import NUM_KEYPOINTS
 
 METHODS: tuple[str, ...] = ("lk", "redetect", "loftr")
 MAD_TO_SIGMA = 1.4826  # std of a Gaussian per unit of median absolute deviation

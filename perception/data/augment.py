@@ -26,7 +26,7 @@ from perception.data import photometric
 from perception.data.geometry import BoxFilter, affine_matrix, flip_sample, mosaic_samples, rotation_about, warp_sample
 from perception.data.occlusion import occlude, random_rects
 from perception.data.sample import Sample
-from sim.errors import ConfigError
+from perception.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ import numpy as np
 
 from perception.data.errors import DatasetError
 from perception.data.sample import Instance
-from sim.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
+from perception.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
 
 CATEGORY_ID = 1
 CATEGORY_NAME = "tea_shoot"

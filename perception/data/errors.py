@@ -1,6 +1,6 @@
 """Named exceptions of the dataset tools."""
 
-from sim.errors import TeasimError
+from perception.errors import TeasimError
 
 
 class DatasetError(TeasimError, ValueError):

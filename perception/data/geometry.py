@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from perception.data.sample import Instance, Sample
-from sim.keypoints import FLIP_IDX
+from perception.keypoints import FLIP_IDX
 
 BORDER_VALUE = (114, 114, 114)  # Ultralytics' grey fill for pixels a transform leaves uncovered
 

@@ -20,8 +20,8 @@ from perception.data.errors import DatasetError, LabelmeError
 from perception.data.sample import Instance, Sample
 from perception.data.splits import SplitConfig
 from perception.data.writer import DatasetWriter
-from sim.errors import ConfigError
-from sim.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, VIS_PARTLY_OCCLUDED, VIS_VISIBLE
+from perception.errors import ConfigError
+from perception.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, VIS_PARTLY_OCCLUDED, VIS_VISIBLE
 
 POINT_EDGE_TOLERANCE_PX = 0.5  # Labelme clicks may reach W and H; points this far past the pixel area are clamped
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from perception.data.sample import Instance, Sample
-from sim.keypoints import VIS_PARTLY_OCCLUDED, VIS_VISIBLE
+from perception.keypoints import VIS_PARTLY_OCCLUDED, VIS_VISIBLE
 
 
 def random_rects(

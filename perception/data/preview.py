@@ -13,7 +13,7 @@ from perception.data.atomic import write_image_atomic
 from perception.data.augment import AugmentConfig, augment
 from perception.data.errors import DatasetError
 from perception.data.sample import Sample
-from sim.keypoints import NUM_KEYPOINTS, SKELETON
+from perception.keypoints import NUM_KEYPOINTS, SKELETON
 
 BOX_COLOUR = (255, 255, 0)
 SKELETON_COLOUR = (255, 255, 255)

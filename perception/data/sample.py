@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perception.data.errors import DatasetError
-from sim.keypoints import NUM_KEYPOINTS
+from perception.keypoints import NUM_KEYPOINTS
 
 VISIBILITY_VALUES = (0, 1, 2)
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.errors import ConfigError
+from perception.errors import ConfigError
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 FRACTION_SUM_TOLERANCE = 1e-6

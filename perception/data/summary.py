@@ -6,7 +6,7 @@ import numpy as np
 
 from perception.data.sample import Instance
 from perception.data.splits import SPLITS
-from sim.keypoints import KEYPOINT_NAMES
+from perception.keypoints import KEYPOINT_NAMES
 
 
 def summarize(per_split: dict[str, list[tuple[Instance, ...]]]) -> dict:

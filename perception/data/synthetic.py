@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from perception.data.sample import Instance, Sample
-from sim.keypoints import NUM_KEYPOINTS
+from perception.keypoints import NUM_KEYPOINTS
 
 MARK_LEVELS = (0, 85, 170, 255)
 # Every RGB combination of the levels except the greys, so no mark resembles the background or border.

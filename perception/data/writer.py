@@ -22,7 +22,7 @@ from perception.data.sample import Instance, Sample
 from perception.data.splits import SPLITS, SplitConfig, assign_splits
 from perception.data.summary import summarize
 from perception.data.yolo import dataset_yaml_text, yolo_label_text
-from sim.errors import ConfigError
+from perception.errors import ConfigError
 
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
 IMAGE_FORMATS = ("png", "jpg")

@@ -10,7 +10,7 @@ import numpy as np
 from perception.data.errors import DatasetError
 from perception.data.sample import Instance
 from perception.data.splits import SPLITS
-from sim.keypoints import FLIP_IDX, NUM_KEYPOINTS
+from perception.keypoints import FLIP_IDX, NUM_KEYPOINTS
 
 CLASS_ID = 0
 CLASS_NAME = "tea_shoot"

@@ -12,8 +12,8 @@ from perception.model.efficientnetv2 import EfficientNetV2
 from perception.model.head import PoseHead, RawPreds
 from perception.model.scsa import SCSA
 from perception.model.yolo11 import PAN, YOLO11Backbone, no_attn
-from sim.errors import ConfigError
-from sim.keypoints import NUM_KEYPOINTS
+from perception.errors import ConfigError
+from perception.keypoints import NUM_KEYPOINTS
 
 BASELINE = "yolo11n-pose"
 SWITCHES = {"B": "EfficientNetV2 backbone", "C": "CSFF neck", "D": "SCSA attention"}

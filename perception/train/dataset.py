@@ -31,7 +31,7 @@ from perception.data.geometry import BoxFilter, resize_sample
 from perception.data.sample import Sample
 from perception.data.yolo import load_yolo_labels
 from perception.model.letterbox import Letterbox, letterbox
-from sim.keypoints import NUM_KEYPOINTS
+from perception.keypoints import NUM_KEYPOINTS
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 STRIDE = 32

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.keypoints import NUM_KEYPOINTS
+from perception.keypoints import NUM_KEYPOINTS
 
 IOU_THRESHOLDS = np.linspace(0.5, 0.95, 10)
 OKS_SIGMA = np.full(NUM_KEYPOINTS, 1.0 / NUM_KEYPOINTS)
@@ -204,7 +204,7 @@ class PickStats:
 
     def add(self, det: np.ndarray, gt_boxes: np.ndarray, gt_kpts: np.ndarray) -> None:
         """One image, the same arrays as PoseStats.add."""
-        from sim.keypoints import PICK_INDEX
+        from perception.keypoints import PICK_INDEX
 
         det = np.asarray(det, dtype=np.float64).reshape(-1, 6 + 3 * NUM_KEYPOINTS)
         det = det[det[:, 4] >= PICK_CONF]

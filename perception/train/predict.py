@@ -16,7 +16,7 @@ import torch
 from perception.model import Letterbox, non_max_suppression
 from perception.train.dataset import prepare_image, to_tensor
 from perception.train.weights import load_model
-from sim.keypoints import NUM_KEYPOINTS
+from perception.keypoints import NUM_KEYPOINTS
 
 
 @dataclass

@@ -44,7 +44,7 @@ from perception.train.dataset import PoseDataset
 from perception.train.metrics import METRIC_KEYS, fitness
 from perception.train.validate import evaluate
 from perception.train.weights import save_weights
-from sim.errors import ConfigError
+from perception.errors import ConfigError
 
 LOSS_NAMES = ("box", "pose", "kobj", "cls", "dfl")
 

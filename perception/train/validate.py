@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from perception.model import count_flops, count_params
-from perception.train.dataset import PoseDataset, to_tensor
+from perception.train.dataset import PoseDataset
 from perception.train.metrics import METRIC_KEYS, PickStats, PoseStats
 from perception.train.predict import postprocess
 from perception.train.weights import load_model
