@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from harvest.commands.episode import MAX_FRAMES
     from harvest.output import staged_output
     from perception.localize import make_detector
     from perception.localize_frames import camera_model, localize_window, score_against_truth, windows
@@ -66,8 +67,8 @@ def run(args: argparse.Namespace) -> int:
     from perception.pipeline import LocalizeConfig
     from sim.recording import write_json_atomic
 
-    if not 1 <= args.frames <= 900:
-        raise ConfigError("--frames", args.frames, "N must be an integer in [1, 900]")
+    if not 1 <= args.frames <= MAX_FRAMES:
+        raise ConfigError("--frames", args.frames, f"N must be an integer in [1, {MAX_FRAMES}]")
     if not (math.isfinite(args.threshold_m) and args.threshold_m >= 0):
         raise ConfigError("--threshold-m", args.threshold_m, "must be a finite number >= 0 (metres)")
     if args.max_windows is not None and args.max_windows < 1:
