@@ -33,12 +33,12 @@ def _nested(a, digits: int = 6):
     return [_nested(x, digits) for x in arr]
 
 
-def _jsonable(obj):
+def jsonable(obj):
     """Config dicts: tuples -> lists, numpy scalars -> Python."""
     if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
+        return {k: jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
@@ -71,7 +71,7 @@ def build_report(result, version: str) -> dict:
     return {
         "teasim_version": version,
         "seed": int(cfg.scene.seed),
-        "config": _jsonable(cfg.to_dict()),
+        "config": jsonable(cfg.to_dict()),
         "targets": [target_entry(t) for t in result.targets],
         "metrics": {k: (_num(v) if isinstance(v, float) else v) for k, v in metrics.items()},
         "timing": {"wall_s": round(result.wall_s, 3), "sim_s": round(result.sim_s, 4),

@@ -9,7 +9,7 @@ import json
 from dataclasses import dataclass, field
 
 from harvest.episode import EpisodeConfig
-from harvest.report import _jsonable
+from harvest.report import jsonable
 from sim.errors import ConfigError
 
 # Swept settings, in the order they appear in keys, tables and summaries.
@@ -100,7 +100,7 @@ class BatchGrid:
         out, seen = [], set()
         for values in itertools.product(*axes.values()):
             settings = dict(zip(names, values))
-            config = _jsonable(self.config_for(settings).to_dict())
+            config = jsonable(self.config_for(settings).to_dict())
             cell = Cell(cell_key(settings, config), settings, config)
             if cell.key not in seen:  # a value listed twice runs once
                 seen.add(cell.key)
