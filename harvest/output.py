@@ -4,13 +4,11 @@ unless asked, build the new one beside it, swap it in only when complete (docs/o
 from __future__ import annotations
 
 import contextlib
-import os
 import shutil
-import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from perception.data.atomic import dir_mode, swap_in
+from perception.data.atomic import partial_dir, swap_in
 from sim.errors import ConfigError
 
 
@@ -31,9 +29,7 @@ def staged_output(out: Path, outputs: Sequence[str], overwrite: bool, flag: str 
     """Yield a fresh sibling folder to write into; on success its contents replace `outputs` in `out` (other
     files there stay); on any error, Ctrl-C or SIGTERM it is removed and `out` is untouched."""
     out = check_out(out, outputs, overwrite, flag)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    build = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
-    os.chmod(build, dir_mode())
+    build = partial_dir(out)
     try:
         yield build
         swap_in(build, out, keep=lambda name: name not in outputs)

@@ -7,16 +7,13 @@ interrupted run never leaves a half-written recording under the requested name.
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
 import cv2
-import numpy as np
 
-from perception.data.atomic import dir_mode, swap_in, write_bytes_atomic
+from perception.data.atomic import partial_dir, swap_in, write_bytes_atomic
 from perception.recording import Recording  # noqa: F401  (the reader; re-exported)
 from sim.errors import ConfigError
 from sim.keypoints import KEYPOINT_NAMES, SKELETON
@@ -48,9 +45,7 @@ def prepare_output(out: Path, overwrite: bool) -> Path:
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise ConfigError("--out", str(out), "exists and is not empty (pass --overwrite to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
-    os.chmod(tmp, dir_mode())  # what the folder will be once renamed into place
+    tmp = partial_dir(out)
     (tmp / "rgb").mkdir()
     (tmp / "depth").mkdir()
     return tmp

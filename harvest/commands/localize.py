@@ -110,7 +110,6 @@ def run(args: argparse.Namespace) -> int:
                 if m is not None:
                     errors.append(m["errors_mm"])
                     oks_values.append(m["oks"])
-            shoot = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in shoot.items()}
             entry["shoots"].append(shoot)
         out_windows.append(entry)
     if not out_windows:

@@ -49,6 +49,16 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
         raise
 
 
+def partial_dir(out: Path) -> Path:
+    """A fresh hidden sibling folder `.NAME.partial-XXXX` to build `out` in (then `swap_in`), with the mode
+    a plain new folder would get (the parent is created if needed)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    build = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
+    os.chmod(build, dir_mode())  # mkdtemp's 0700 would survive the rename
+    return build
+
+
 def swap_in(built: Path, out: Path, keep=lambda name: False) -> None:
     """Put the finished folder `built` (a sibling of `out`) in place of `out`; entries of the old `out` for
     which keep(name) is true move into the new one first. The old folder is removed only after the swap."""

@@ -7,14 +7,13 @@ import math
 import os
 import re
 import shutil
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from perception.data.atomic import dir_mode, swap_in, write_image_atomic, write_text_atomic
+from perception.data.atomic import partial_dir, swap_in, write_image_atomic, write_text_atomic
 from perception.data.coco import coco_document, coco_json_text
 from perception.data.errors import DatasetError
 from perception.data.geometry import BoxFilter, inside_extent, resize_sample
@@ -120,9 +119,7 @@ class DatasetWriter:
                                "(teasim: --overwrite) to replace them")
         # The new dataset is built in a sibling folder and swapped in by close(): until then (and after any
         # error or interrupt) out_dir holds exactly what it held before.
-        self.out_dir.parent.mkdir(parents=True, exist_ok=True)
-        self._build = Path(tempfile.mkdtemp(dir=self.out_dir.parent, prefix=f".{self.out_dir.name}.partial-"))
-        os.chmod(self._build, dir_mode())
+        self._build = partial_dir(self.out_dir)
         (self._build / STAGING).mkdir()
 
     def __enter__(self) -> DatasetWriter:
