@@ -16,3 +16,11 @@ class ConfigError(TeasimError, ValueError):
 
 class RecordingError(TeasimError):
     """A recording folder is missing files or holds malformed ones."""
+
+
+class WeightsError(TeasimError, ValueError):
+    """A weights file or training checkpoint cannot be used; the message names the file and what is wrong."""
+
+    def __init__(self, path: object, reason: str) -> None:
+        self.path = str(path)
+        super().__init__(f"{path}: {reason}")

@@ -59,7 +59,37 @@ CASES = [
      "no Labelme"),
     # teasim batch
     ("batch-seeds-reversed", lambda t: ["batch", "--seeds", "9-3", "--out", str(t / "b")], "--seeds"),
+    # teasim val / predict: flags declared once (perception/train/options.py)
+    ("val-batch-negative", lambda t: ["val", "--weights", ECS, "--data", str(t), "--batch", "-2"], "--batch"),
+    ("val-batch-zero", lambda t: ["val", "--weights", ECS, "--data", str(t), "--batch", "0"], "--batch"),
+    ("val-imgsz-negative", lambda t: ["val", "--weights", ECS, "--data", str(t), "--imgsz", "-320"], "--imgsz"),
+    ("val-imgsz-33", lambda t: ["val", "--weights", ECS, "--data", str(t), "--imgsz", "33"], "multiple of 32"),
+    ("val-imgsz-huge", lambda t: ["val", "--weights", ECS, "--data", str(t), "--imgsz", "100000"], "--imgsz"),
+    ("val-device-tpu", lambda t: ["val", "--weights", ECS, "--data", str(t), "--device", "tpu"], "--device"),
+    ("val-split-typo", lambda t: ["val", "--weights", ECS, "--data", str(t), "--split", "tset"], "--split"),
+    ("val-empty-split", lambda t: ["val", "--weights", ECS, "--data", _empty_split(t)], "no image"),
+    ("predict-iou-2", lambda t: ["predict", _image(t), "--iou", "2"], "--iou"),
+    ("predict-conf-nan", lambda t: ["predict", _image(t), "--conf", "nan"], "--conf"),
+    ("predict-kpt-conf-nan", lambda t: ["predict", _image(t), "--kpt-conf", "nan"], "--kpt-conf"),
+    ("predict-empty-folder", lambda t: ["predict", _empty_dir(t)], "holds no image"),
+    ("predict-missing-input", lambda t: ["predict", str(t / "nope.png")], "no such file"),
 ]
+
+ECS = "assets/weights/ecs-tea.pt"
+
+
+def _empty_split(tmp_path) -> str:
+    for sub in ("images/test", "labels/test"):
+        (tmp_path / "ds0" / sub).mkdir(parents=True)
+    return str(tmp_path / "ds0")
+
+
+def _image(tmp_path) -> str:
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(tmp_path / "img.png"), np.zeros((48, 64, 3), np.uint8))
+    return str(tmp_path / "img.png")
 
 
 def _file(tmp_path):
@@ -73,7 +103,10 @@ def test_bad_input_is_a_named_error_not_a_traceback(tmp_path, capsys, name, argv
     args = argv(tmp_path)
     if "--out" not in args:
         args += ["--out", str(tmp_path / "out")]
-    code = main(args)
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse refuses a flag value its declared check rejects
+        code = exc.code
     err = capsys.readouterr().err
     assert code == 2, err
     assert needle in err and "Traceback" not in err
@@ -116,3 +149,19 @@ def test_physically_impossible_scenes_are_refused_before_building(tmp_path, caps
     assert main(["episode", "--config", _toml(tmp_path, toml), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert key in err and "Traceback" not in err
+
+
+def test_val_and_predict_refuse_to_replace_earlier_results_without_overwrite(tmp_path, capsys):
+    out = tmp_path / "p"
+    assert main(["predict", _image(tmp_path), "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert sorted(before) == ["img.png", "predictions.json"]
+    assert main(["predict", _image(tmp_path), "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert main(["predict", _image(tmp_path), "--out", str(out), "--overwrite"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["img.png", "predictions.json"]
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "metrics.json").write_text("precious")
+    assert main(["val", "--weights", ECS, "--data", str(tmp_path), "--out", str(tmp_path / "v")]) == 2
+    assert (tmp_path / "v" / "metrics.json").read_text() == "precious"

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from perception.data.atomic import write_bytes_atomic
+from perception.data.errors import DatasetError
 from perception.model import count_flops, count_params
 from perception.train.dataset import PoseDataset
 from perception.train.metrics import METRIC_KEYS, PickStats, PoseStats
@@ -78,6 +80,8 @@ def validate(weights: str | Path, data: str | Path, split: str = "test", imgsz: 
     model, trained, info = load_model(weights)
     imgsz = imgsz or trained
     dataset = PoseDataset(data, split, imgsz=imgsz, augment=None, limit=limit)
+    if len(dataset) == 0:
+        raise DatasetError(f"{data}: the {split!r} split holds no image to validate on")
     model.to(device)
     t = time.perf_counter()
     metrics = evaluate(model, dataset, batch_size, device=device)
@@ -92,9 +96,7 @@ def validate(weights: str | Path, data: str | Path, split: str = "test", imgsz: 
         "torch_threads": torch.get_num_threads(), "val_wall_s": round(wall, 2),
     }
     if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "metrics.json").write_text(json.dumps(report, indent=1) + "\n")
+        write_bytes_atomic(Path(out) / "metrics.json", (json.dumps(report, indent=1) + "\n").encode())
     return report
 
 
@@ -108,6 +110,13 @@ def format_metrics(report: dict) -> str:
     pick = ""
     if "pick_px_median" in report:
         pick = (f"\npick keypoint error on {report['pick_n']} matched shoots ({100 * report['pick_matched']:.0f} % of the "
-                f"labelled picks; score >= 0.25, box IoU >= 0.5), original pixels: median {report['pick_px_median']:.2f}, "
+                f"labelled picks; score >= 0.25, box IoU >= 0.5), original pixels: median {report['pick_px_median']:.2f} "
+                f"(95 % CI {report['pick_px_median_ci95'][0]:.2f}-{report['pick_px_median_ci95'][1]:.2f}), "
                 f"p90 {report['pick_px_p90']:.2f}; reported (conf >= 0.5) {100 * report['pick_reported']:.0f} %")
+    names = [k[len("kpt_n["):-1] for k in report if k.startswith("kpt_n[")]
+    if names:
+        pick += "\nper keypoint, matched shoots, original pixels:\n" + f"{'keypoint':>12} {'n':>6} {'median':>8} {'p90':>8}"
+        for n in names:
+            pick += (f"\n{n:>12} {report[f'kpt_n[{n}]']:>6} {report[f'kpt_px_median[{n}]']:>8.2f} "
+                     f"{report[f'kpt_px_p90[{n}]']:>8.2f}")
     return f"{head}\n{vals}\n{tail}{pick}"
