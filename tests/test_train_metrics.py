@@ -190,3 +190,51 @@ def test_pick_errors_on_matched_shoots_hand_built() -> None:
     assert out["pick_reported"] == pytest.approx(0.5)
     assert out["pick_n[32-64]"] == 1 and out["pick_px_median[32-64]"] == pytest.approx(5.0)  # side 40 px
     assert out["pick_n[16-32]"] == 1 and out["pick_px_median[16-32]"] == pytest.approx(1.5)  # side sqrt(800)
+
+
+def test_per_keypoint_errors_on_matched_shoots_hand_built() -> None:
+    from perception.keypoints import KEYPOINT_NAMES, PICK_INDEX
+    from perception.train.metrics import PickStats
+
+    gt_boxes = np.array([[0, 0, 40, 40], [100, 100, 140, 140]], dtype=float)
+    gt_kpts = np.zeros((2, 8, 3))
+    gt_kpts[0, :, :2] = np.arange(16).reshape(8, 2)
+    gt_kpts[0, :, 2] = 2
+    gt_kpts[0, 1, 2] = 0  # leaf1_tip of shoot 0 unlabelled: not scored
+    gt_kpts[1, :, :2] = 120
+    gt_kpts[1, 0, 2] = 1  # shoot 1: only bud_tip and the pick labelled
+    gt_kpts[1, PICK_INDEX, 2] = 2
+    pred0 = gt_kpts[0].copy()
+    pred0[0, :2] += (3, 4)  # bud_tip off by 5
+    pred0[PICK_INDEX, :2] += (0, 2)  # pick off by 2
+    pred1 = gt_kpts[1].copy()
+    pred1[0, :2] += (6, 8)  # bud_tip off by 10
+    pred1[PICK_INDEX, :2] += (1, 0)  # pick off by 1
+    pred1[2, :2] += 50  # unlabelled on this shoot: not scored
+    dets = np.stack([np.concatenate([[0, 0, 40, 40, 0.9, 0], pred0.ravel()]),
+                     np.concatenate([[100, 100, 140, 140, 0.9, 0], pred1.ravel()])])
+    stats = PickStats()
+    stats.add(dets, gt_boxes, gt_kpts)
+    out = stats.compute()
+    bud, leaf1, node1, pick = (KEYPOINT_NAMES[i] for i in (0, 1, 2, PICK_INDEX))
+    assert out[f"kpt_n[{bud}]"] == 2 and out[f"kpt_px_median[{bud}]"] == pytest.approx(7.5)
+    assert out[f"kpt_px_p90[{bud}]"] == pytest.approx(5 + 0.9 * 5)
+    assert out[f"kpt_n[{leaf1}]"] == 0 and np.isnan(out[f"kpt_px_median[{leaf1}]"])
+    assert out[f"kpt_n[{node1}]"] == 1 and out[f"kpt_px_median[{node1}]"] == pytest.approx(0.0)
+    assert out[f"kpt_n[{pick}]"] == 2 and out[f"kpt_px_median[{pick}]"] == pytest.approx(out["pick_px_median"])
+    assert out["pick_px_median"] == pytest.approx(1.5)
+
+
+def test_median_interval_brackets_the_median_and_narrows_with_more_shoots() -> None:
+    from perception.train.metrics import median_ci
+
+    rng = np.random.default_rng(3)
+    small, large = rng.exponential(5.0, 50), rng.exponential(5.0, 2000)
+    lo_s, hi_s = median_ci(small)
+    lo_l, hi_l = median_ci(large)
+    assert lo_s <= np.median(small) <= hi_s and lo_l <= np.median(large) <= hi_l
+    assert hi_l - lo_l < 0.5 * (hi_s - lo_s)
+    # the exponential's median is 5 ln 2; the large sample's 95 % interval holds it
+    assert lo_l < 5 * np.log(2) < hi_l
+    assert median_ci(small) == median_ci(small)  # seeded
+    assert all(np.isnan(median_ci(np.array([]))))

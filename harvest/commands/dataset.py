@@ -1,6 +1,7 @@
 """`teasim dataset`: render a labelled keypoint dataset, import Labelme, or preview augmentations.
 
     teasim dataset --images 1000 --seed 0 --out runs/ds [--imgsz 640x480] [--split 0.7 0.1 0.2]
+                   [--distance-m 0.3 1.2] [--camera-height-m 1.5 2.5]
     teasim dataset import-labelme SRC --out DIR
     teasim dataset preview DIR [--split train] [--n 16] [--out grid.png]
 """
@@ -34,6 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", type=float, nargs=3, default=(0.7, 0.1, 0.2), metavar=("TRAIN", "VAL", "TEST"),
                    help="split fractions (default 0.7 0.1 0.2)")
     p.add_argument("--images-per-tree", type=int, default=25, help="a new tree every this many images (25)")
+    p.add_argument("--distance-m", type=float, nargs=2, default=None, metavar=("MIN", "MAX"),
+                   help="camera to aimed shoot, log-uniform (default 0.3 1.2; close range e.g. 0.25 0.65)")
+    p.add_argument("--camera-height-m", type=float, nargs=2, default=None, metavar=("MIN", "MAX"),
+                   help="camera height above ground (default 1.5 2.5)")
     p.add_argument("--overwrite", action="store_true", help="replace existing dataset outputs in --out")
     p.set_defaults(func=run_render, action=None)
     actions = p.add_subparsers(dest="action", metavar="ACTION")
@@ -91,8 +96,10 @@ def run_render(args: argparse.Namespace) -> int:
     if not 1 <= args.images <= MAX_IMAGES:
         raise ConfigError("--images", args.images, f"must be an integer in [1, {MAX_IMAGES:,}]")
     resolution, imgsz = render_resolution(*parse_imgsz(args.imgsz))
+    ranges = {name: tuple(getattr(args, name)) for name in ("distance_m", "camera_height_m")
+              if getattr(args, name, None) is not None}
     config = RenderConfig(images=args.images, seed=args.seed, resolution=resolution,
-                          images_per_tree=args.images_per_tree)
+                          images_per_tree=args.images_per_tree, **ranges)
     render_config = json.dumps(
         {"command": "teasim dataset " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["dataset"] else None,
          "config": config.__dict__ | {"resolution": resolution}, "imgsz": imgsz}, indent=1, default=list) + "\n"

@@ -14,13 +14,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="SGD-Nesterov training with warm-up, linear decay, EMA, AMP on CUDA, mosaic off for "
                                    "the last epochs; a checkpoint every epoch (RUN/last.pt, RUN/best.pt), "
                                    "RUN/results.csv and RUN/results.png.")
-    p.add_argument("--data", type=Path, help="dataset folder (YOLO-pose or COCO layout)")
+    p.add_argument("--data", type=Path, action="append",
+                   help="dataset folder (YOLO-pose or COCO layout); repeat to train on several (their train and val "
+                        "splits are concatenated)")
     p.add_argument("--model", default="ecs-tea", help="ecs-tea, yolo11n-pose or yolo11n-pose+B/+C/+D (default ecs-tea)")
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--imgsz", type=int, default=320, help="input size, longer side (default 320)")
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="run folder (default runs/train)")
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt with its saved settings")
+    p.add_argument("--init", type=Path, default=None,
+                   help="warm start from a weights file or checkpoint of the same --model (fresh optimiser, warm-up "
+                        "and schedule)")
+    p.add_argument("--lr0", type=float, default=0.01, help="initial learning rate (default 0.01)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--nbs", type=int, default=16,
@@ -56,12 +62,14 @@ def run(args: argparse.Namespace) -> int:
     from sim.errors import ConfigError
 
     if args.resume:
-        config = TrainConfig(data=str(args.data or ""), out=str(args.out), device=args.device, threads=args.threads)
+        config = TrainConfig(data="", out=str(args.out), device=args.device, threads=args.threads)
     else:
         if args.data is None:
             raise ConfigError("--data", None, "is required unless --resume")
-        config = TrainConfig(data=str(args.data), model=args.model, epochs=args.epochs, imgsz=args.imgsz,
-                             batch=args.batch, out=str(args.out), device=args.device, seed=args.seed, nbs=args.nbs,
+        data = str(args.data[0]) if len(args.data) == 1 else tuple(str(d) for d in args.data)
+        config = TrainConfig(data=data, model=args.model, epochs=args.epochs, imgsz=args.imgsz,
+                             init=str(args.init) if args.init else None, lr0=args.lr0, batch=args.batch,
+                             out=str(args.out), device=args.device, seed=args.seed, nbs=args.nbs,
                              close_mosaic=args.close_mosaic, val_period=args.val_period, threads=args.threads,
                              warmup_epochs=args.warmup_epochs, limit=args.limit, square=not args.rect,
                              small_box_px=args.small_box_px, bf16=BF16[args.bf16],

@@ -16,7 +16,7 @@ for 640 x 480 images).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,6 +69,22 @@ def load_split(root: str | Path, split: str, limit: int | None = None) -> list[S
             instances = load_yolo_labels(label, w, h) if label.exists() else ()
         samples.append(Sample(image, instances, path.name))
     return samples
+
+
+Roots = str | Path | Sequence[str | Path]
+
+
+def dataset_roots(root: Roots) -> tuple[Path, ...]:
+    """One dataset folder or several, as a tuple of paths (a training run may mix datasets)."""
+    roots = (root,) if isinstance(root, (str, Path)) else tuple(root)
+    if not roots:
+        raise DatasetError("no dataset folder given")
+    return tuple(Path(r) for r in roots)
+
+
+def load_splits(roots: Roots, split: str, limit: int | None = None) -> list[Sample]:
+    """`load_split` of each folder, concatenated in the order given (`limit` applies per folder)."""
+    return [s for r in dataset_roots(roots) for s in load_split(r, split, limit)]
 
 
 def input_shape(width: int, height: int, imgsz: int) -> tuple[int, int]:
@@ -130,17 +146,19 @@ class Meta:
 
 
 class PoseDataset:
-    """One split of a dataset folder, cached at training size."""
+    """One split of a dataset folder (or of several, concatenated), cached at training size."""
 
-    def __init__(self, root: str | Path, split: str, imgsz: int = 640, augment: AugmentConfig | None = None,
+    def __init__(self, root: Roots, split: str, imgsz: int = 640, augment: AugmentConfig | None = None,
                  limit: int | None = None, square: bool = False) -> None:
         """Read and cache the split; `augment` None means a validation set (originals kept for `val_items`).
 
+        `root` may be a sequence of dataset folders: their splits are concatenated (the mosaic draws from all).
         `square` makes the training batches imgsz x imgsz (validation batches stay rect).
         """
-        self.root, self.split, self.imgsz = Path(root), split, imgsz
+        self.roots = dataset_roots(root)
+        self.root, self.split, self.imgsz = self.roots[0], split, imgsz
         self.augment = augment
-        originals = load_split(root, split, limit)
+        originals = load_splits(self.roots, split, limit)
         self.originals = originals if augment is None else None
         self.samples = [resize_sample(s, *resized_size(s.width, s.height, imgsz), KEEP) for s in originals]
         w, h = (originals[0].width, originals[0].height) if originals else (imgsz, imgsz)

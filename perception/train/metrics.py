@@ -192,12 +192,27 @@ def greedy_pairs(iou: np.ndarray, threshold: float) -> list[tuple[int, int]]:
     return pairs
 
 
+def median_ci(values: np.ndarray, level: float = 0.95, resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the median (seeded: same values, same interval); NaNs when empty."""
+    values = np.asarray(values, dtype=np.float64)
+    if not len(values):
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    medians = np.median(values[rng.integers(0, len(values), (resamples, len(values)))], axis=1)
+    a = (1 - level) / 2
+    return float(np.quantile(medians, a)), float(np.quantile(medians, 1 - a))
+
+
 @dataclass
 class PickStats:
     """Pick-point error in original pixels on matched shoots: each GT shoot whose pick keypoint is labelled (v != 0)
-    and that a detection with score >= PICK_CONF matches at box IoU >= 0.5 (greedy, best IoU first)."""
+    and that a detection with score >= PICK_CONF matches at box IoU >= 0.5 (greedy, best IoU first).
+
+    The same matched pairs also give every keypoint's error where its label has v != 0 (`kpt_px_median[name]`,
+    `kpt_px_p90[name]`, `kpt_n[name]`: the per-keypoint table)."""
 
     errors: list = field(default_factory=list)
+    keypoint_errors: list = field(default_factory=list)  # per matched pair, (8,) errors, NaN where not labelled
     sides: list = field(default_factory=list)
     reported: list = field(default_factory=list)
     labelled: int = 0
@@ -212,10 +227,13 @@ class PickStats:
         gt_kpts = np.asarray(gt_kpts, dtype=np.float64).reshape(-1, NUM_KEYPOINTS, 3)
         has_pick = gt_kpts[:, PICK_INDEX, 2] != 0
         self.labelled += int(has_pick.sum())
-        if not len(det) or not has_pick.any():
+        if not len(det) or not len(gt_boxes):
             return
-        kp = det[:, 6:].reshape(-1, NUM_KEYPOINTS, 3)[:, PICK_INDEX]
+        kpts = det[:, 6:].reshape(-1, NUM_KEYPOINTS, 3)
+        kp = kpts[:, PICK_INDEX]
         for g, d in greedy_pairs(box_iou_np(gt_boxes, det[:, :4]), PICK_IOU):
+            err = np.linalg.norm(kpts[d, :, :2] - gt_kpts[g, :, :2], axis=1)
+            self.keypoint_errors.append(np.where(gt_kpts[g, :, 2] != 0, err, np.nan))
             if has_pick[g]:
                 self.errors.append(float(np.linalg.norm(kp[d, :2] - gt_kpts[g, PICK_INDEX, :2])))
                 self.sides.append(float(np.sqrt(np.prod(gt_boxes[g, 2:] - gt_boxes[g, :2]))))
@@ -226,6 +244,7 @@ class PickStats:
         e, sides = np.asarray(self.errors), np.asarray(self.sides)
         out = {"pick_n": int(len(e)), "pick_matched": round(len(e) / max(self.labelled, 1), 4),
                "pick_px_median": float(np.median(e)) if len(e) else float("nan"),
+               "pick_px_median_ci95": list(median_ci(e)),
                "pick_px_p90": float(np.percentile(e, 90)) if len(e) else float("nan"),
                "pick_reported": float(np.mean(self.reported)) if len(e) else float("nan")}
         edges = (*SIDE_BINS_PX, np.inf)
@@ -234,6 +253,14 @@ class PickStats:
             name = f"{lo}-{hi}" if np.isfinite(hi) else f">={lo}"
             out[f"pick_px_median[{name}]"] = float(np.median(e[sel])) if sel.any() else float("nan")
             out[f"pick_n[{name}]"] = int(sel.sum())
+        from perception.keypoints import KEYPOINT_NAMES
+
+        ke = np.asarray(self.keypoint_errors, dtype=np.float64).reshape(-1, NUM_KEYPOINTS)
+        for j, name in enumerate(KEYPOINT_NAMES):
+            col = ke[:, j][~np.isnan(ke[:, j])]
+            out[f"kpt_n[{name}]"] = len(col)
+            out[f"kpt_px_median[{name}]"] = float(np.median(col)) if len(col) else float("nan")
+            out[f"kpt_px_p90[{name}]"] = float(np.percentile(col, 90)) if len(col) else float("nan")
         return out
 
 

@@ -43,7 +43,7 @@ from perception.model.loss import SMALL_BOX_PX
 from perception.train.dataset import PoseDataset
 from perception.train.metrics import METRIC_KEYS, fitness
 from perception.train.validate import evaluate
-from perception.train.weights import save_weights
+from perception.train.weights import read_weights, save_weights
 from perception.errors import ConfigError
 
 LOSS_NAMES = ("box", "pose", "kobj", "cls", "dfl")
@@ -53,7 +53,7 @@ LOSS_NAMES = ("box", "pose", "kobj", "cls", "dfl")
 class TrainConfig:
     """Everything a training run depends on (saved in every checkpoint)."""
 
-    data: str
+    data: str | tuple[str, ...]  # a dataset folder, or several whose splits are concatenated
     model: str = "ecs-tea"
     epochs: int = 30
     imgsz: int = 320
@@ -82,13 +82,20 @@ class TrainConfig:
     square: bool = True  # imgsz x imgsz training inputs (False: the validation's rect shape, 320 x 256 at 320)
     small_box_px: float = SMALL_BOX_PX  # the assigner's small-box rule (0 = off)
     bf16: bool | None = None  # CPU bfloat16 autocast + channels_last; None = where the CPU supports it
+    init: str | None = None  # warm start: weights file or checkpoint of the same model; fresh optimiser and schedule
 
     def __post_init__(self) -> None:
         """Check the numbers that would otherwise fail late."""
+        if not isinstance(self.data, str):
+            self.data = tuple(str(d) for d in self.data)
+            if not self.data:
+                raise ConfigError("data", self.data, "needs at least one dataset folder")
         for name in ("epochs", "imgsz", "batch", "nbs", "val_period"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(name, v, "must be a positive integer")
+        if not (isinstance(self.lr0, (int, float)) and 0 < self.lr0 < 10):
+            raise ConfigError("lr0", self.lr0, "must be a number in (0, 10)")
         if self.imgsz % 32:
             raise ConfigError("imgsz", self.imgsz, "must be a multiple of 32")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
@@ -207,6 +214,18 @@ def _plot(csv_path: Path, png_path: Path) -> None:
     plt.close(fig)
 
 
+def init_from(model: nn.Module, name: str, path: str | Path) -> dict:
+    """Load a weights file's (or a checkpoint's EMA) state into `model` (a warm start); returns the file's meta.
+
+    The file's model name must be `name`: a warm start across architectures is refused (ConfigError).
+    """
+    file_name, _, state, meta = read_weights(path)
+    if file_name != name:
+        raise ConfigError("init", str(path), f"holds {file_name!r} weights, not {name!r}")
+    model.load_state_dict(state)
+    return meta
+
+
 class Trainer:
     """One run: model, EMA, optimiser, data; `fit()` trains to the end (or to stop_after)."""
 
@@ -230,7 +249,10 @@ class Trainer:
         on_cpu = self.device.type == "cpu"
         self.bf16 = on_cpu and (cpu_bf16_supported() if c.bf16 is None else bool(c.bf16))
         self.memory_format = torch.channels_last if self.bf16 else torch.contiguous_format
-        self.model = build_model(c.model).to(self.device, memory_format=self.memory_format).train()
+        self.model = build_model(c.model)
+        if c.init and ckpt is None:
+            init_from(self.model, c.model, c.init)
+        self.model = self.model.to(self.device, memory_format=self.memory_format).train()
         aug = AugmentConfig(**c.augment)
         self.aug, self.aug_last = aug, dataclasses.replace(aug, mosaic_probability=0.0)
         self.train_set = PoseDataset(c.data, "train", c.imgsz, augment=aug, limit=c.limit, square=c.square)
