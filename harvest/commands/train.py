@@ -23,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="run folder (default runs/train)")
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt with its saved settings")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier run in --out: the new run is built beside it and swapped in when it "
+                        "finishes (an interrupted overwrite leaves the earlier run as it was)")
     p.add_argument("--init", type=Path, default=None,
                    help="warm start from a weights file or checkpoint of the same --model (fresh optimiser, warm-up "
                         "and schedule)")
@@ -56,8 +59,10 @@ BF16 = {"auto": None, "on": True, "off": False}
 
 def run(args: argparse.Namespace) -> int:
     """Train (or resume), then print where the results are."""
-    import shutil
+    import dataclasses
 
+    from harvest.output import check_out, staged_output
+    from perception.data.atomic import write_bytes_atomic
     from perception.train.trainer import TrainConfig, train
     from sim.errors import ConfigError
 
@@ -74,13 +79,30 @@ def run(args: argparse.Namespace) -> int:
                              warmup_epochs=args.warmup_epochs, limit=args.limit, square=not args.rect,
                              small_box_px=args.small_box_px, bf16=BF16[args.bf16],
                              augment={"mosaic_canvas_scale": args.mosaic_canvas} if args.mosaic_canvas != 2.0 else {})
+    if args.export is not None and args.export.is_dir():
+        raise ConfigError("--export", str(args.export), "is a folder; name the weights file to write")
+    if args.resume and args.overwrite:
+        raise ConfigError("--overwrite", True, "cannot be combined with --resume (which continues the run in --out)")
     t = time.perf_counter()
-    result = train(config, resume=args.resume)
+    if args.resume:
+        result = train(config, resume=True)
+    else:
+        check_out(args.out, RUN_FILES, args.overwrite)
+        if any((args.out / name).exists() for name in RUN_FILES):  # --overwrite: build beside, swap in at the end
+            with staged_output(args.out, RUN_FILES, overwrite=True) as build:
+                result = train(dataclasses.replace(config, out=str(build)))
+                saved = json.loads((build / "config.json").read_text())
+                write_bytes_atomic(build / "config.json", (json.dumps({**saved, "out": str(args.out)}, indent=1)
+                                                           + "\n").encode())
+        else:
+            result = train(config)
     print(json.dumps(result["last"]))
     print(f"trained in {time.perf_counter() - t:.0f} s; best fitness {result['best_fitness']:.4f}; "
           f"weights {args.out / 'best.pt'}")
     if args.export:
-        args.export.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(args.out / "best.pt", args.export)
+        write_bytes_atomic(args.export, (args.out / "best.pt").read_bytes())
         print(f"exported {args.export}")
     return 0
+
+
+RUN_FILES = ("last.pt", "best.pt", "results.csv", "results.png", "config.json")

@@ -28,6 +28,7 @@ from perception.data.augment import AugmentConfig, augment as augment_sample
 from perception.data.coco import load_coco
 from perception.data.errors import DatasetError
 from perception.data.geometry import BoxFilter, resize_sample
+from perception.data.image_io import read_image
 from perception.data.sample import Sample
 from perception.data.yolo import load_yolo_labels
 from perception.model.letterbox import Letterbox, letterbox
@@ -40,10 +41,7 @@ KEEP = BoxFilter(min_box_side_px=1.0, min_area_kept_fraction=0.0)
 
 def read_rgb(path: str | Path) -> np.ndarray:
     """An image file as H x W x 3 uint8 RGB, or DatasetError."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DatasetError(f"{path}: cannot read image")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(read_image(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)  # size-checked before decoding
 
 
 def load_split(root: str | Path, split: str, limit: int | None = None) -> list[Sample]:

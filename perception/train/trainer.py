@@ -38,13 +38,19 @@ from torch import nn
 
 from perception.data.augment import AugmentConfig
 from perception.data.errors import DatasetError
+from perception.errors import ConfigError, WeightsError
 from perception.model import Loss, build_model
 from perception.model.loss import SMALL_BOX_PX
 from perception.train.dataset import PoseDataset
 from perception.train.metrics import METRIC_KEYS, fitness
 from perception.train.validate import evaluate
-from perception.train.weights import read_weights, save_weights
-from perception.errors import ConfigError
+from perception.train.weights import (
+    load_state,
+    read_checkpoint,
+    read_weights,
+    save_torch,
+    save_weights,
+)
 
 LOSS_NAMES = ("box", "pose", "kobj", "cls", "dfl")
 
@@ -222,7 +228,7 @@ def init_from(model: nn.Module, name: str, path: str | Path) -> dict:
     file_name, _, state, meta = read_weights(path)
     if file_name != name:
         raise ConfigError("init", str(path), f"holds {file_name!r} weights, not {name!r}")
-    model.load_state_dict(state)
+    load_state(model, state, path)
     return meta
 
 
@@ -236,10 +242,13 @@ class Trainer:
             last = self.out / "last.pt"
             if not last.is_file():
                 raise DatasetError(f"{last}: nothing to resume")
-            ckpt = torch.load(last, map_location="cpu", weights_only=True)
+            ckpt = read_checkpoint(last)
             saved = {**ckpt["config"], "device": config.device, "stop_after": config.stop_after,
-                     "threads": config.threads}
-            config = TrainConfig(**saved)
+                     "threads": config.threads, "out": config.out}  # the run folder may have been moved
+            try:
+                config = TrainConfig(**saved)
+            except TypeError as exc:  # a checkpoint written by another teasim version
+                raise WeightsError(last, f"its saved settings do not fit this teasim: {exc}") from None
         self.config = c = config
         if c.threads:
             torch.set_num_threads(c.threads)
@@ -269,8 +278,8 @@ class Trainer:
         self.ema = ModelEMA(self.model, c.ema_decay, c.ema_tau)
         self.start_epoch, self.best_fitness = 0, -1.0
         if ckpt is not None:
-            self.model.load_state_dict(ckpt["model"])
-            self.ema.ema.load_state_dict(ckpt["ema"])
+            load_state(self.model, ckpt["model"], last)
+            load_state(self.ema.ema, ckpt["ema"], last)
             self.ema.updates = int(ckpt["updates"])
             self.optimizer.load_state_dict(ckpt["optimizer"])
             self.start_epoch, self.best_fitness = int(ckpt["epoch"]) + 1, float(ckpt["best_fitness"])
@@ -333,9 +342,7 @@ class Trainer:
         state = {"config": dataclasses.asdict(c), "name": c.model, "imgsz": c.imgsz, "epoch": epoch,
                  "model": self.model.state_dict(), "ema": self.ema.ema.state_dict(), "updates": self.ema.updates,
                  "optimizer": self.optimizer.state_dict(), "best_fitness": max(fit, self.best_fitness)}
-        tmp = self.out / "last.pt.tmp"
-        torch.save(state, tmp)
-        tmp.replace(self.out / "last.pt")
+        save_torch(state, self.out / "last.pt")
         if fit > self.best_fitness:
             self.best_fitness = fit
             save_weights(self.ema.ema, c.model, c.imgsz, self.out / "best.pt",

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from perception.data.atomic import write_bytes_atomic
+from perception.data.errors import DatasetError
 from perception.model import count_flops, count_params
 from perception.train.dataset import PoseDataset
 from perception.train.metrics import METRIC_KEYS, PickStats, PoseStats
@@ -78,6 +80,8 @@ def validate(weights: str | Path, data: str | Path, split: str = "test", imgsz: 
     model, trained, info = load_model(weights)
     imgsz = imgsz or trained
     dataset = PoseDataset(data, split, imgsz=imgsz, augment=None, limit=limit)
+    if len(dataset) == 0:
+        raise DatasetError(f"{data}: the {split!r} split holds no image to validate on")
     model.to(device)
     t = time.perf_counter()
     metrics = evaluate(model, dataset, batch_size, device=device)
@@ -92,9 +96,7 @@ def validate(weights: str | Path, data: str | Path, split: str = "test", imgsz: 
         "torch_threads": torch.get_num_threads(), "val_wall_s": round(wall, 2),
     }
     if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "metrics.json").write_text(json.dumps(report, indent=1) + "\n")
+        write_bytes_atomic(Path(out) / "metrics.json", (json.dumps(report, indent=1) + "\n").encode())
     return report
 
 

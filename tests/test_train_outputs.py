@@ -1,0 +1,56 @@
+"""`teasim train` and the output policy (issue 13): an earlier run is replaced only with --overwrite, and then
+only once the new run is complete; --export naming a folder is refused before any training."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+import sim  # noqa: F401
+from harvest.cli import main
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory) -> Path:
+    from perception.data.splits import SplitConfig
+    from sim.dataset_render import RenderConfig, render_dataset
+
+    out = tmp_path_factory.mktemp("data")
+    render_dataset(RenderConfig(images=4, seed=23, images_per_tree=4, distance_m=(0.4, 0.8)), out,
+                   splits=SplitConfig(0.5, 0.5, 0.0))
+    return out
+
+
+def _train(data: Path, out: Path, *extra: str) -> int:
+    return main(["train", "--data", str(data), "--model", "yolo11n-pose", "--epochs", "1", "--imgsz", "128",
+                 "--batch", "1", "--nbs", "2", "--close-mosaic", "1", "--threads", "1", "--out", str(out), *extra])
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_a_second_run_needs_overwrite_and_then_replaces_the_run_whole(tiny_data, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert _train(tiny_data, run) == 0
+    first = _snapshot(run)
+    assert {"last.pt", "best.pt", "results.csv", "config.json"} <= set(first)
+    assert _train(tiny_data, run, "--seed", "1") == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert _snapshot(run) == first
+    assert _train(tiny_data, run, "--seed", "1", "--overwrite") == 0
+    second = _snapshot(run)
+    assert set(second) == set(first) and second["last.pt"] != first["last.pt"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no partial folder left
+    assert '"out": "' + str(run) + '"' in second["config.json"].decode()
+
+
+def test_export_to_a_folder_is_refused_before_training(tiny_data, tmp_path, capsys):
+    (tmp_path / "dir").mkdir()
+    assert _train(tiny_data, tmp_path / "run", "--export", str(tmp_path / "dir")) == 2
+    assert "--export" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
