@@ -1,8 +1,11 @@
-"""Euler-Bernoulli beam theory for branch hinges: k = E*I/L, I = pi*r^4/4, and cantilever frequencies."""
+"""Euler-Bernoulli beam theory for branch hinges: k = E*I/L, I = pi*r^4/4, the lumping rule that places a
+tapered beam's compliance at the hinges of a chain of rigid segments, modal damping, and cantilever frequencies."""
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 # First root of 1 + cos(bL) cosh(bL) = 0 (clamped-free cantilever).
 BETA1_L = 1.8751040687119611
@@ -18,9 +21,48 @@ def hinge_stiffness_nm_per_rad(youngs_modulus_pa: float, radius_m: float, length
     return youngs_modulus_pa * second_moment_m4(radius_m) / length_m
 
 
-def hinge_damping_nms_per_rad(stiffness: float, inertia_kgm2: float, damping_ratio: float) -> float:
-    """Damping c = 2*zeta*sqrt(k*J) for a hinge carrying rotational inertia J."""
-    return 2.0 * damping_ratio * math.sqrt(stiffness * inertia_kgm2)
+def chain_hinge_stiffness_nm_per_rad(youngs_modulus_pa: float, radius_start_m: np.ndarray,
+                                     radius_end_m: np.ndarray, segment_lengths_m: np.ndarray) -> np.ndarray:
+    """Stiffness (n,) of the hinges of a chain of n rigid segments standing for a cantilever whose radius runs
+    linearly from radius_start_m[i] to radius_end_m[i] along segment i (a taper, a step, or uniform).
+
+    Lumping rule: hinge i sits at the start of segment i and stands for the beam from the middle of segment
+    i-1 to the middle of segment i; the clamped root hinge stands for the beam from the clamp to the middle of
+    segment 0. Its compliance is that span over E*I of the section at the middle of the span (midpoint rule):
+    for equal segments the section at the hinge itself, and a quarter segment out for the root hinge. A
+    uniform chain gets k = E*I/l inside and 2*E*I/l at the root. Taking instead the mean radius of the segment
+    after each hinge makes a tapered twig too soft (1.7x the tip deflection of the tapered-beam integral).
+    """
+    r0 = np.asarray(radius_start_m, float)
+    r1 = np.asarray(radius_end_m, float)
+    lengths = np.asarray(segment_lengths_m, float)
+    n = len(lengths)
+    k = np.empty(n)
+    for i in range(n):
+        before = 0.0 if i == 0 else 0.5 * lengths[i - 1]  # span behind the hinge (none at the clamp)
+        span = before + 0.5 * lengths[i]
+        x = 0.5 * span - before  # middle of the span, measured from the hinge along the chain
+        if x >= 0:
+            r = r0[i] + (r1[i] - r0[i]) * x / lengths[i]
+        else:
+            r = r1[i - 1] + (r0[i - 1] - r1[i - 1]) * (-x) / lengths[i - 1]
+        k[i] = youngs_modulus_pa * second_moment_m4(r) / span
+    return k
+
+
+def stiffness_proportional_damping(stiffness: np.ndarray, omega1_rad_s: float, damping_ratio: float) -> np.ndarray:
+    """Joint damping c = beta*k with beta = 2*zeta/omega1: the first mode of the chain gets exactly the damping
+    ratio zeta (modal damping of C = beta*K is zeta_n = beta*omega_n/2), higher modes more."""
+    return 2.0 * damping_ratio / omega1_rad_s * np.asarray(stiffness, float)
+
+
+def symplectic_stable(omega_rad_s: np.ndarray, damping_ratio: np.ndarray, timestep_s: float) -> np.ndarray:
+    """Whether MuJoCo's semi-implicit step (explicit spring, implicit damping) keeps modes omega with damping
+    ratios zeta bounded at step h: h^2 w^2 - 4 zeta w h - 4 < 0, i.e. h*w < 2*zeta + 2*sqrt(zeta^2 + 1)
+    (h*w < 2 undamped)."""
+    w = np.asarray(omega_rad_s, float)
+    z = np.asarray(damping_ratio, float)
+    return timestep_s * w < 2.0 * z + 2.0 * np.sqrt(z**2 + 1.0)
 
 
 def cantilever_frequency_hz(

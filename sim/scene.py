@@ -30,11 +30,12 @@ from sim.config_dict import config_from_dict
 from sim.errors import ConfigError, SimulationError
 from sim.ground_truth import shoot_boxes, union_with_keypoints, visibility
 from sim.tree import TreeConfig, frame_from_z, generate_layout
-from sim.tree_builder import TREE_CONAFFINITY, TREE_CONTYPE, TreeHandles, add_tree, finalize_tree
+from sim.tree_builder import TREE_CONAFFINITY, TREE_CONTYPE, ChainModes, TreeHandles, add_tree, finalize_tree
 from sim.wind import WindConfig, WindField, cross, drag_forces
 
 FREE_CAMERA = "free_cam"
 MAX_ARM_GAP_M = 2.0
+STABILITY_MARGIN = 0.9  # of the linear stability limit: room for large deflections, drag and contacts
 BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
 
@@ -90,6 +91,25 @@ class SceneConfig:
         return cls.from_dict(data)
 
 
+def check_time_step(cfg: SceneConfig, modes: list[ChainModes]) -> None:
+    """Refuse a time step above STABILITY_MARGIN of the semi-implicit step's limit for the fastest tree mode
+    (explicit springs, implicit damping: h*w < 2*(zeta + sqrt(zeta^2 + 1)) per mode), naming the limit."""
+    if not modes:
+        return
+    limits = [m.max_timestep_s() for m in modes]
+    c = int(np.argmin([h for h, _ in limits]))
+    h, i = limits[c]
+    allowed = STABILITY_MARGIN * h
+    if cfg.timestep_s > allowed:
+        w, z = modes[c].omega_rad_s[i], modes[c].damping_ratio[i]
+        raise ConfigError("timestep_s", cfg.timestep_s,
+                          f"is above the stability limit {allowed * 1e3:.3g} ms with tree.twig_segments="
+                          f"{cfg.tree.twig_segments}: the fastest mode of {modes[c].root} ({w:.0f} rad/s, damping "
+                          f"ratio {z:.2f}) needs h*w < 2*(zeta + sqrt(zeta^2 + 1)), h < {h * 1e3:.3g} ms, of which "
+                          f"{STABILITY_MARGIN:g} is allowed; use timestep_s <= {allowed:.3g} or fewer, longer twig "
+                          "segments")
+
+
 @dataclass
 class ShootTruth:
     """Ground truth of every shoot in one frame (S shoots, 8 keypoints)."""
@@ -133,8 +153,11 @@ class Frame:
 class Scene:
     """Build, step, render and reset the simulated tea tree and arm."""
 
-    def __init__(self, config: SceneConfig | None = None) -> None:
+    def __init__(self, config: SceneConfig | None = None, check_time_step: bool = True) -> None:
+        """Build the scene; a time step the stiffest tree mode cannot run at is a ConfigError before the model is
+        compiled (check_time_step=False builds it anyway: for showing that such a scene does blow up)."""
         self.config = config or SceneConfig()
+        self._check_time_step = check_time_step
         cfg = self.config
         self.intrinsics = CameraIntrinsics.from_config(cfg.camera)
         self.layout = generate_layout(cfg.tree)
@@ -185,7 +208,9 @@ class Scene:
         add_arm(spec, cfg.arm, self.intrinsics.fovy_deg)
         configure_mujoco_camera(spec.camera(CAMERA_NAME), self.intrinsics)
         configure_mujoco_camera(spec.camera(FREE_CAMERA), self.intrinsics)
-        finalize_tree(spec, handles, cfg.tree.damping_ratio)
+        self.tree_modes = finalize_tree(spec, handles, cfg.tree.damping_ratio)
+        if self._check_time_step:
+            check_time_step(cfg, self.tree_modes)
         return spec, handles, lighting
 
     def _index(self) -> None:

@@ -122,7 +122,8 @@ class TwigSpec:
     """A flexible twig: a chain of capsule segments through `points`, carrying mature leaves and a shoot."""
 
     points: np.ndarray  # (n+1, 3)
-    radii_m: np.ndarray  # (n,) per segment
+    radii_m: np.ndarray  # (n,) per segment: the capsule (mass, looks, drag)
+    node_radii_m: np.ndarray  # (n+1,) the taper at the nodes: the sections the hinges take their stiffness from
     leaves: tuple[tuple[int, LeafSpec], ...]  # (segment index, leaf)
     shoot: ShootSpec
 
@@ -299,7 +300,7 @@ def generate_layout(cfg: TreeConfig) -> TreeLayout:
             node = pts[seg] + frac * (pts[seg + 1] - pts[seg])
             leaves.append((seg, _mature_leaf(rng, node, seg_dir, 1 if q % 2 == 0 else -1)))
         shoot = _shoot(rng, cfg, sid, tip, direction)
-        twigs.append(TwigSpec(points=pts, radii_m=radii, leaves=tuple(leaves), shoot=shoot))
+        twigs.append(TwigSpec(points=pts, radii_m=radii, node_radii_m=r_nodes, leaves=tuple(leaves), shoot=shoot))
     fill_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0xF111]))  # shoots unaffected by the fill
     branches, static_leaves = _static_twigs(fill_rng, cfg, trunk_top, scaffold_ends)
     return TreeLayout(config=cfg, rigid=tuple(rigid + branches), twigs=tuple(twigs), static_leaves=tuple(static_leaves))

@@ -1,19 +1,22 @@
 """Turn a `TreeLayout` into MuJoCo bodies: static scaffold, hinged twig chains, shoots with keypoint sites.
 
 Hinge stiffness comes from beam theory, k = E*I/L for the length L of beam a hinge stands for
-(both bending axes): interior hinges stand for one segment, the clamped root hinge of a twig or
-shoot for half of one (k = 2*E*I/l), which puts a chain's first frequency within ~10 % of the
-Euler-Bernoulli cantilever already at two segments (see docs/physics.md). Damping and
-the gravity-balancing spring reference need the compiled masses, so `finalize_tree` runs after a
-first compile and edits the spec: the generated shape is then the loaded equilibrium.
+(both bending axes), with I from the section at the middle of that span (`beam.chain_hinge_stiffness_nm_per_rad`):
+interior hinges stand for half a segment either side, the clamped root hinge of a twig for the first
+half segment (k = 2*E*I/l, I a quarter segment out). Damping is stiffness-proportional per twig, so that
+the twig's first mode has the configured damping ratio, and the gravity-balancing spring reference needs
+the compiled masses, so `finalize_tree` runs after a first compile and edits the spec: the generated shape
+is then the loaded equilibrium (see docs/simulator.md).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+import scipy.linalg
 
 from sim import beam
 from sim.keypoints import KEYPOINT_NAMES
@@ -125,22 +128,22 @@ class _Builder:
             self.twig(t, twig)
         return self.handles
 
-    def chain(self, name: str, points: np.ndarray, radii: np.ndarray, youngs_modulus_pa: float,
-              density_kgm3: float, material: str, parent=None, p_parent=None, R_parent=None):
-        """Hinged capsule chain through points; returns the last body with its world pose."""
-        parent = self.spec.worldbody if parent is None else parent
-        p_parent = np.zeros(3) if p_parent is None else p_parent
-        R_parent = np.eye(3) if R_parent is None else R_parent
+    def chain(self, name: str, points: np.ndarray, radii: np.ndarray, node_radii: np.ndarray,
+              youngs_modulus_pa: float, density_kgm3: float, material: str):
+        """Hinged capsule chain through points, clamped to the world; returns its bodies with their world poses.
+        Capsule i has radius radii[i]; the hinges take their stiffness from the taper node_radii (n+1,)."""
+        parent, p_parent, R_parent = self.spec.worldbody, np.zeros(3), np.eye(3)
+        lengths = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        k = beam.chain_hinge_stiffness_nm_per_rad(youngs_modulus_pa, node_radii[:-1], node_radii[1:], lengths)
         bodies = []
         for i in range(len(points) - 1):
             d = points[i + 1] - points[i]
-            L = float(np.linalg.norm(d))
+            L = float(lengths[i])
             R = frame_from_z(d)
             body = parent.add_body(name=f"{name}_{i}", pos=(R_parent.T @ (points[i] - p_parent)).tolist(),
                                    quat=_quat(R_parent.T @ R))
             r = float(radii[i])
-            k = beam.hinge_stiffness_nm_per_rad(youngs_modulus_pa, r, L)
-            self.hinges(body, f"{name}_{i}", 2.0 * k if i == 0 else k)  # clamped root: half a segment
+            self.hinges(body, f"{name}_{i}", float(k[i]))
             self.capsule(body, f"{name}_{i}_wood", L, r, material, density_kgm3)
             bodies.append((body, points[i], R))
             parent, p_parent, R_parent = body, points[i], R
@@ -148,7 +151,7 @@ class _Builder:
 
     def twig(self, t: int, twig) -> None:
         cfg = self.cfg
-        bodies = self.chain(f"twig{t}", twig.points, twig.radii_m, cfg.wood_youngs_modulus_pa,
+        bodies = self.chain(f"twig{t}", twig.points, twig.radii_m, twig.node_radii_m, cfg.wood_youngs_modulus_pa,
                             cfg.wood_density_kgm3, "mat_twig")
         for q, (seg, leaf) in enumerate(twig.leaves):
             body, p, R = bodies[seg]
@@ -166,16 +169,18 @@ class _Builder:
         # Lower stem: base -> leaf2 node, carrying leaf3 and the pick point.
         a = parent.add_body(name=f"shoot{s.id}_a", pos=(R_parent.T @ (s.base - p_parent)).tolist(),
                             quat=_quat(R_parent.T @ s.R))
-        k_a = 2.0 * beam.hinge_stiffness_nm_per_rad(cfg.shoot_youngs_modulus_pa, s.stem_radius_m, h2)  # clamped root
-        self.hinges(a, f"shoot{s.id}_a", k_a)
+        r_b = 0.8 * s.stem_radius_m
+        L_b = s.h_bud_base_m + 0.3 * s.bud_length_m - h2
+        # The stem as a two-segment chain (radius r, then 0.8 r), clamped at the twig tip: the same lumping rule.
+        radii = np.array([s.stem_radius_m, r_b])
+        k_a, k_b = beam.chain_hinge_stiffness_nm_per_rad(cfg.shoot_youngs_modulus_pa, radii, radii,
+                                                         np.array([h2, max(L_b, 0.01)]))
+        self.hinges(a, f"shoot{s.id}_a", float(k_a))
         self.capsule(a, f"shoot{s.id}_stem_a", h2, s.stem_radius_m, "mat_twig", 1000.0, hs.geoms)
         tip3 = self.leaf(a, f"shoot{s.id}_leaf3", s.leaves[2], s.base, s.R, mat_leaf[2], hs.geoms)
         # Upper stem: leaf2 node -> bud, carrying leaf2, leaf1 and the bud.
-        r_b = 0.8 * s.stem_radius_m
-        L_b = s.h_bud_base_m + 0.3 * s.bud_length_m - h2
         b = a.add_body(name=f"shoot{s.id}_b", pos=[0, 0, h2])
-        k_b = beam.hinge_stiffness_nm_per_rad(cfg.shoot_youngs_modulus_pa, r_b, max(L_b, 0.01))
-        self.hinges(b, f"shoot{s.id}_b", k_b)
+        self.hinges(b, f"shoot{s.id}_b", float(k_b))
         self.capsule(b, f"shoot{s.id}_stem_b", L_b, r_b, "mat_twig", 1000.0, hs.geoms)
         base_b = s.base + h2 * axis
         tip2 = self.leaf(b, f"shoot{s.id}_leaf2", s.leaves[1], base_b, s.R, mat_leaf[1], hs.geoms)
@@ -217,7 +222,8 @@ def add_cantilever(spec: mujoco.MjSpec, youngs_modulus_pa: float, radius_m: floa
     spec.add_material(name="mat_twig")
     b = _Builder(spec, None, {})
     pts = np.outer(np.linspace(0.0, length_m, n_segments + 1), np.asarray(direction, float))
-    bodies = b.chain("branch", pts, np.full(n_segments, radius_m), youngs_modulus_pa, density_kgm3, "mat_twig")
+    bodies = b.chain("branch", pts, np.full(n_segments, radius_m), np.full(n_segments + 1, radius_m),
+                     youngs_modulus_pa, density_kgm3, "mat_twig")
     last, p, R = bodies[-1]
     if tip_mass_kg > 0:
         last.add_site(name="branch_tip", pos=[0, 0, length_m / n_segments])
@@ -229,34 +235,61 @@ def add_cantilever(spec: mujoco.MjSpec, youngs_modulus_pa: float, radius_m: floa
     return b.handles
 
 
-def subtree_inertia_about_joint(m: mujoco.MjModel, d: mujoco.MjData, jid: int) -> float:
-    """Rotational inertia of everything distal to hinge jid, about its axis (at the current pose)."""
-    b0 = m.jnt_bodyid[jid]
-    anchor, axis = d.xanchor[jid], d.xaxis[jid]
-    J = 0.0
-    for b in range(b0, m.nbody):
-        p = b
-        while p > b0:
-            p = m.body_parentid[p]
-        if p != b0:  # not in the subtree of b0
-            continue
-        r = d.xipos[b] - anchor
-        r_perp = r - np.dot(r, axis) * axis
-        R = d.ximat[b].reshape(3, 3)
-        I_axis = float(axis @ (R @ np.diag(m.body_inertia[b]) @ R.T) @ axis)
-        J += m.body_mass[b] * float(r_perp @ r_perp) + I_axis
-    return J
+@dataclass(frozen=True)
+class ChainModes:
+    """The small-amplitude modes of one hinged chain (a twig with its shoot) about its built pose."""
+
+    root: str  # body name of the chain's root (clamped to the world)
+    omega_rad_s: np.ndarray  # (n,) ascending natural frequencies
+    damping_ratio: np.ndarray  # (n,) modal damping ratios (stiffness-proportional: zeta * omega / omega1)
+
+    def max_timestep_s(self) -> tuple[float, int]:
+        """The largest step MuJoCo's semi-implicit integrator keeps every mode bounded at, and the mode that sets
+        it: h*w < 2*(zeta + sqrt(zeta^2 + 1)) (beam.symplectic_stable)."""
+        z, w = self.damping_ratio, self.omega_rad_s
+        with np.errstate(divide="ignore"):
+            h = 2.0 * (z + np.sqrt(z**2 + 1.0)) / w
+        i = int(np.argmin(h))
+        return float(h[i]), i
 
 
-def finalize_tree(spec: mujoco.MjSpec, handles: TreeHandles, damping_ratio: float) -> None:
-    """Set hinge damping from beam stiffness and distal inertia, and springref to balance gravity at the built pose."""
+def chain_modes(m: mujoco.MjModel, d: mujoco.MjData, stiffness: dict[str, float]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per chain root body id: (dof ids, stiffness per dof, eigenvalues w^2 of K v = w^2 M v) at the current pose,
+    M the joint-space mass matrix (armature included) and K the hinge springs."""
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    k_dof = np.zeros(m.nv)
+    for name, k in stiffness.items():
+        k_dof[m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)]] = k
+    roots = m.body_rootid[m.dof_bodyid]
+    out = {}
+    for root in np.unique(roots[k_dof > 0]):
+        dofs = np.nonzero((roots == root) & (k_dof > 0))[0]
+        lam = scipy.linalg.eigh(np.diag(k_dof[dofs]), M[np.ix_(dofs, dofs)], eigvals_only=True)
+        out[int(root)] = (dofs, k_dof[dofs], lam)
+    return out
+
+
+def finalize_tree(spec: mujoco.MjSpec, handles: TreeHandles, damping_ratio: float) -> list[ChainModes]:
+    """Set hinge damping (stiffness-proportional per chain, its first mode at damping_ratio) and springref to
+    balance gravity at the built pose; returns each chain's modes (for the time-step check)."""
     m = spec.compile()
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
+    stiffness = dict(handles.joints)
+    modes = []
+    for root, (dofs, k, lam) in chain_modes(m, d, stiffness).items():
+        omega = np.sqrt(np.maximum(lam, 0.0))
+        omega1 = float(omega[0]) if omega[0] > 0 else math.inf  # springs too weak to matter: no damping
+        c = beam.stiffness_proportional_damping(k, omega1, damping_ratio)
+        for dof, c_dof in zip(dofs, c):
+            jid = int(m.dof_jntid[dof])
+            joint = spec.joint(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, jid))
+            joint.damping = [float(c_dof), 0.0, 0.0]
+        modes.append(ChainModes(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, root), omega,
+                                damping_ratio * omega / omega1))
     for name, k in handles.joints:
         jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
-        J = subtree_inertia_about_joint(m, d, jid)
-        joint = spec.joint(name)
-        joint.damping = [beam.hinge_damping_nms_per_rad(k, J + HINGE_ARMATURE, damping_ratio), 0.0, 0.0]
         # qfrc_bias at rest is the gravity torque; a spring k*(q0 - q_ref) must cancel it at q = 0.
-        joint.springref = float(d.qfrc_bias[m.jnt_dofadr[jid]]) / k
+        spec.joint(name).springref = float(d.qfrc_bias[m.jnt_dofadr[jid]]) / k
+    return modes
