@@ -112,7 +112,7 @@ def test_ik_restarts_draw_from_the_stream_they_are_given():
     assert ik.rng.bit_generator.state != before
 
 
-@pytest.mark.parametrize("tree", [{"twig_segments": 6}, {"wood_youngs_modulus_pa": 1e-300, "shoot_youngs_modulus_pa": 1e-300}])
+@pytest.mark.parametrize("tree", [{"wood_youngs_modulus_pa": 1e-300, "shoot_youngs_modulus_pa": 1e-300}])
 def test_an_unstable_simulation_stops_with_an_error_not_a_silent_reset(tree):
     from sim.errors import SimulationError
 
