@@ -186,8 +186,8 @@ def flow_from_matches(points_px: np.ndarray, matches0_px: np.ndarray, matches1_p
 def load_loftr(weights_path: str | Path | None) -> Any:
     """Build kornia's LoFTR in eval mode with weights from a local checkpoint (bare, state_dict, matcher.)."""
     if weights_path is None:
-        raise TrackerError("loftr_weights", None, "LoFTR needs a local weights file: pass TrackerConfig("
-                           "loftr_weights='path/to/loftr_outdoor.ckpt'); teasim never downloads weights")
+        raise TrackerError("loftr_weights", None, "LoFTR needs a local weights file: pass --loftr-weights FILE "
+                           "(TrackerConfig.loftr_weights); teasim never downloads weights")
     path = Path(weights_path)
     if not path.is_file():
         raise TrackerError("loftr_weights", str(path), "no such file; pass a local LoFTR checkpoint")

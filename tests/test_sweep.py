@@ -62,6 +62,29 @@ def test_sweep_reuses_cached_recordings_and_prints_the_best(swept, capsys):
 
 
 @pytest.mark.slow
+def test_a_second_sweep_into_the_same_out_needs_overwrite(swept, capsys):
+    out = swept / "out"
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    recs = sorted((swept / "cache").iterdir())
+    argv = ["sweep", "--recordings", *map(str, recs), "--frames", "1", "--thresholds", "0.01", "--rules", "single",
+            "--all-depths", "--out", str(out)]
+    assert main(argv) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert main([*argv, "--overwrite"]) == 0
+    assert len((out / "sweep.csv").read_text().splitlines()) == 1 + 1
+    assert sorted(p.name for p in out.iterdir()) == sorted(before)
+    assert not [p for p in swept.iterdir() if p.name.startswith(".")]
+
+
+def test_loftr_without_weights_names_the_flag(tmp_path, capsys):
+    argv = ["sweep", "--recordings", str(tmp_path), "--tracker", "loftr", "--keypoints", "track",
+            "--out", str(tmp_path / "out")]
+    assert main(argv) == 2
+    assert "--loftr-weights" in capsys.readouterr().err
+
+
+@pytest.mark.slow
 def test_sweep_fusion_is_the_same_as_per_window_localization(swept):
     from perception.localize import LocalizeConfig, localize_window, make_detector, recording_detector_seed
 

@@ -176,7 +176,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="score keypoints whose true depth is in this range, m (default 0.3 0.6)")
     p.add_argument("--all-depths", action="store_true", help="score keypoints at any depth")
     p.add_argument("--window-stride", type=int, default=None, help="frames between windows (default: max N)")
+    p.add_argument("--loftr-weights", type=Path, default=None, metavar="FILE",
+                   help="local LoFTR checkpoint for --tracker loftr (teasim never downloads weights)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output folder (default runs/sweep)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier sweep's outputs in --out (the new ones are built beside and swapped in)")
     p.set_defaults(func=run)
 
 
@@ -185,8 +189,14 @@ def sweep_config(args: argparse.Namespace):
     from perception.sweep import SweepConfig
     from perception.tracking import TrackerConfig, TrackerError
 
+    if args.tracker == "loftr" and args.loftr_weights is None:
+        raise ConfigError("--loftr-weights", None, "--tracker loftr needs a local LoFTR checkpoint (teasim never "
+                                                   "downloads weights)")
+    if args.loftr_weights is not None and not args.loftr_weights.is_file():
+        raise ConfigError("--loftr-weights", str(args.loftr_weights), "no such file")
     try:
-        tracker = TrackerConfig(method=args.tracker)
+        tracker = TrackerConfig(method=args.tracker,
+                                loftr_weights=str(args.loftr_weights) if args.loftr_weights else None)
     except TrackerError as exc:
         raise ConfigError("--tracker", args.tracker, str(exc)) from None
     return SweepConfig(frames=tuple(args.frames), thresholds_m=tuple(args.thresholds), rules=tuple(args.rules),
@@ -216,10 +226,13 @@ def run(args: argparse.Namespace) -> int:
     """Record (if asked), sweep, write the report and print the table."""
     from tqdm import tqdm
 
-    from perception.sweep import run_sweep, sweep_steps, table_text, write_report
+    from harvest.output import check_out, staged_output
+    from perception.sweep import FIGURES, run_sweep, sweep_steps, table_text, write_report
 
     t0 = time.perf_counter()
     config = sweep_config(args)
+    outputs = ["sweep.csv", *FIGURES]
+    check_out(args.out, outputs, args.overwrite)  # before any recording or sweeping
     live = sys.stderr.isatty()
     if args.seeds is not None:
         seeds = parse_seeds(args.seeds)
@@ -235,7 +248,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--frames", config.max_frames, f"is longer than recordings {short}")
     with tqdm(total=sweep_steps(recordings, config), desc="sweep", unit="step", disable=not live) as bar:
         result = run_sweep(recordings, config, progress=lambda: bar.update(1))
-    rows, best = write_report(result, args.out)
+    with staged_output(args.out, outputs, args.overwrite) as build:
+        rows, best = write_report(result, build)
     print(table_text(rows))
     print(f"\nbest (N, T) per rule by pick-point PCK@5 mm, over {result.n_windows} windows, "
           f"{len(result.instances)} shoot instances:")
