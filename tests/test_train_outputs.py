@@ -54,3 +54,18 @@ def test_export_to_a_folder_is_refused_before_training(tiny_data, tmp_path, caps
     assert _train(tiny_data, tmp_path / "run", "--export", str(tmp_path / "dir")) == 2
     assert "--export" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_ablate_refuses_an_earlier_ablation_and_resumes_only_with_the_same_settings(tiny_data, tmp_path, capsys):
+    out = tmp_path / "abl"
+    argv = ["ablate", "--data", str(tiny_data), "--models", "yolo11n-pose", "--epochs", "1", "--imgsz", "128",
+            "--batch", "1", "--nbs", "2", "--close-mosaic", "1", "--split", "val", "--threads", "1", "--out", str(out)]
+    assert main(argv) == 0
+    table = (out / "ablation.md").read_bytes()
+    assert main(argv) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert main([*argv, "--resume"]) == 0  # everything finished: nothing retrained, the table rebuilt
+    assert b"| yolo11n-pose |" in table and b"| yolo11n-pose |" in (out / "ablation.md").read_bytes()
+    argv[argv.index("--epochs") + 1] = "2"
+    assert main([*argv, "--resume"]) == 2
+    assert "epochs" in capsys.readouterr().err

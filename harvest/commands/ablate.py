@@ -39,8 +39,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--models", nargs="+", default=None, help="subset of the 8 names (default all)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--out", type=Path, default=Path("runs/ablate"))
+    p.add_argument("--out", type=Path, default=Path("runs/ablate"), help="output folder (default runs/ablate)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted ablation in --out (same settings): finished models are kept, "
+                        "interrupted ones resume from their last.pt")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier ablation in --out (the new one is built beside it and swapped in)")
     p.set_defaults(func=run)
+
+
+SETTINGS = ("data", "epochs", "imgsz", "batch", "nbs", "close_mosaic", "seed", "warmup_epochs", "limit", "split",
+            "test_data", "models")
+OUTPUTS = ("ablation.json", "ablation.md", "settings.json")
 
 
 def _row(name: str, r: dict) -> str:
@@ -63,16 +73,46 @@ def table(results: dict, header: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Train each model (resuming finished or interrupted runs), validate, write the table."""
+    """Check the output policy, then train, validate and tabulate (in --out, or beside it for --overwrite)."""
+    from harvest.output import check_out, staged_output
+    from perception.data.atomic import write_bytes_atomic
     from perception.model import ABLATION_NAMES
+    from sim.errors import ConfigError
+
+    names = args.models or list(ABLATION_NAMES)
+    settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k in SETTINGS}
+    settings["models"] = names
+    if args.resume and args.overwrite:
+        raise ConfigError("--overwrite", True, "cannot be combined with --resume")
+    runs = [name.replace("+", "_") for name in names]
+    if args.resume:
+        saved = args.out / "settings.json"
+        if not saved.is_file():
+            raise ConfigError("--resume", str(args.out), "holds no earlier ablation (settings.json) to continue")
+        earlier = json.loads(saved.read_text())
+        changed = sorted(k for k in settings if earlier.get(k) != settings[k])
+        if changed:
+            raise ConfigError("--resume", str(args.out), f"was started with other settings ({', '.join(changed)}); "
+                                                         "use the same flags, or a new --out")
+        return _ablate(args, names, args.out)
+    check_out(args.out, [*OUTPUTS, *runs], args.overwrite)
+    if not any((args.out / name).exists() for name in (*OUTPUTS, *runs)):  # a new ablation: in place, resumable
+        write_bytes_atomic(args.out / "settings.json", (json.dumps(settings, indent=1) + "\n").encode())
+        return _ablate(args, names, args.out)
+    with staged_output(args.out, [*OUTPUTS, *runs], overwrite=True) as build:  # replacing one: beside, swapped in
+        write_bytes_atomic(build / "settings.json", (json.dumps(settings, indent=1) + "\n").encode())
+        return _ablate(args, names, build)
+
+
+def _ablate(args: argparse.Namespace, names: list[str], out: Path) -> int:
+    """Train each model (resuming finished or interrupted runs in `out`), validate, write the table."""
+    from perception.data.atomic import write_bytes_atomic
     from perception.train.trainer import TrainConfig, train
     from perception.train.validate import validate
 
-    names = args.models or list(ABLATION_NAMES)
-    args.out.mkdir(parents=True, exist_ok=True)
     results = {}
     for name in names:
-        run_dir = args.out / name.replace("+", "_")
+        run_dir = out / name.replace("+", "_")
         config = TrainConfig(data=str(args.data), model=name, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
                              out=str(run_dir), device=args.device, seed=args.seed, nbs=args.nbs,
                              close_mosaic=args.close_mosaic, val_period=max(1, args.epochs), threads=args.threads,
@@ -88,12 +128,12 @@ def run(args: argparse.Namespace) -> int:
         report["size_MB"] = (run_dir / "best.pt").stat().st_size / 1e6
         report["train_s"] = train_s
         results[name] = report
-        (args.out / "ablation.json").write_text(json.dumps(results, indent=1) + "\n")
+        write_bytes_atomic(out / "ablation.json", (json.dumps(results, indent=1) + "\n").encode())
         print(f"{name}: mAP50(B) {report['mAP50(B)']:.3f} mAP50(K) {report['mAP50(K)']:.3f}", flush=True)
     limit = f", first {args.limit} train images" if args.limit else ""
     header = (f"Ablation on simulated data: {args.epochs} epochs at {args.imgsz} px{limit}, batch {args.batch}, nbs {args.nbs}, "
               f"seed {args.seed}, data {args.data}, reported on {args.test_data or args.data}:{args.split}. "
               f"Metrics in %.")
-    (args.out / "ablation.md").write_text(table(results, header))
+    write_bytes_atomic(out / "ablation.md", table(results, header).encode())
     print(table(results, header))
     return 0
