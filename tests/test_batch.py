@@ -223,3 +223,22 @@ def test_a_cell_in_flight_at_two_worker_deaths_is_recorded_the_rest_run_again():
     again = LocalBackend._after_death([cells[0]], list(reversed(again[1:])), results.append, deaths)
     assert [c.key for c in again] == ["b", "c", "d"]
     assert [(r["key"], r["status"]) for r in results] == [("a", "error")] and "died twice" in results[0]["error"]
+
+
+def test_a_batch_folder_holds_one_grids_tables_another_needs_overwrite(tmp_path, capsys):
+    out = tmp_path / "b"
+    common = ["batch", "--detector", "oracle", "--config", "assets/scenes/ci.toml", "--targets", "1",
+              "--workers", "1", "--threads-per-worker", "1", "--out", str(out)]
+    assert main([*common, "--seeds", "0"]) == 0
+    tables = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert set(tables) == {"episodes.csv", "targets.csv", "summary.md", "summary.json", "harvest_vs_wind.png",
+                           "outcomes.png", "grid.json"}
+    assert main([*common, "--seeds", "0"]) == 0  # the same command resumes: nothing to run
+    assert "1 already done, 0 to run" in capsys.readouterr().err
+    assert main([*common, "--seeds", "1"]) == 2
+    assert "another batch grid" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == tables
+    assert main([*common, "--seeds", "1", "--overwrite"]) == 0
+    assert len(list((out / "episodes").iterdir())) == 2  # both episodes' records kept
+    assert (out / "episodes.csv").read_text().count("\n") == 2  # header + the new grid's one episode
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -53,8 +54,31 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--address", default=None, metavar="ADDR",
                    help="address of an existing Ray cluster (e.g. ray://head:10001 or auto); implies --backend ray")
     p.add_argument("--dry-run", action="store_true", help="list the grid (and what is done) without running")
-    p.add_argument("--out", type=Path, default=Path("runs/batch"), help="output folder (default runs/batch)")
+    p.add_argument("--out", type=Path, default=Path("runs/batch"),
+                   help="output folder (default runs/batch); the same command again resumes the batch there")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the tables of another grid's batch in --out (its finished episode records, keyed "
+                        "by their full config, are kept and reused)")
     p.set_defaults(func=run)
+
+
+TABLES = ("episodes.csv", "targets.csv", "summary.md", "summary.json", "harvest_vs_wind.png", "outcomes.png",
+          "grid.json")
+
+
+def check_grid(out: Path, keys: list[str], overwrite: bool) -> None:
+    """A batch folder holds one grid's tables: another grid's are replaced only with --overwrite."""
+    grid_file = out / "grid.json"
+    if not grid_file.is_file() or overwrite:
+        return
+    try:
+        earlier = json.loads(grid_file.read_text()).get("keys")
+    except (OSError, ValueError, AttributeError):
+        earlier = None
+    if earlier != keys:
+        raise ConfigError("--out", str(out), "holds the tables of another batch grid (grid.json); run the same "
+                                             "command to resume that one, pass --overwrite to replace its tables "
+                                             "(finished episodes are reused), or choose a new --out")
 
 
 def parse_seed_list(tokens: list[str]) -> tuple[int, ...]:
@@ -148,12 +172,16 @@ def run(args: argparse.Namespace) -> int:
     from harvest.batch.grid import SWEPT
     from harvest.batch.run import is_done, load_records, run_batch
     from harvest.batch.tables import write_tables
+    from harvest.output import staged_output
+    from perception.data.atomic import write_bytes_atomic
 
     grid = build_grid(args)
     cells = grid.cells()
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", str(out), "exists and is not a folder")
+    keys = [c.key for c in cells]
+    check_grid(out, keys, args.overwrite)
     done = [is_done(out, c) for c in cells]
     if args.dry_run:
         print(f"{len(cells)} episodes ({sum(done)} done under {out}):")
@@ -186,8 +214,10 @@ def run(args: argparse.Namespace) -> int:
         return 130
     bar.close()
     records = load_records(cells, out)
-    summary = write_tables(records, out)
-    figures = write_figures(summary, out)
+    with staged_output(out, TABLES, overwrite=True) as build:  # the tables of one grid, swapped in together
+        summary = write_tables(records, build)
+        figures = write_figures(summary, build)
+        write_bytes_atomic(build / "grid.json", (json.dumps({"keys": keys}, indent=1) + "\n").encode())
     print((out / "summary.md").read_text())
     print(f"ran {outcome.ran} episodes ({outcome.failed} failed), skipped {outcome.skipped} done, in "
           f"{time.perf_counter() - t0:.1f} s; wrote {out}/episodes.csv, targets.csv, summary.md, summary.json, "
