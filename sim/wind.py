@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import validate as V
+from sim.errors import ConfigError
 
 
 # Beyond a strong gale the quadratic leaf drag with fixed coefficients (and an intact canopy) is no model.
@@ -34,8 +35,8 @@ class WindConfig:
     turbulence_intensity: float = 0.35  # sigma_u / U, typical inside a canopy
     gust_spectrum: str = "kaimal"  # or "von_karman"
     integral_length_m: float = 3.0
-    frequency_range_hz: tuple[float, float] = (0.05, 5.0)
-    n_modes: int = 32  # per component
+    frequency_range_hz: tuple[float, float] = (0.05, 20.0)  # past the twigs' first modes (5-11 Hz)
+    n_modes: int = 32  # per component, log-spaced
     lateral_ratio: float = 0.75  # sigma_v / sigma_u
     vertical_ratio: float = 0.5  # sigma_w / sigma_u
     lateral_coherence: float = 0.6  # transverse wavenumber relative to the along-wind one
@@ -63,6 +64,10 @@ class WindConfig:
         V.non_negative("wind.leaf_friction_coefficient", self.leaf_friction_coefficient)
         V.non_negative("wind.stem_drag_coefficient", self.stem_drag_coefficient)
         V.in_range("wind.field_rate_hz", self.field_rate_hz, 10.0, 10000.0)
+        if self.frequency_range_hz[1] > 0.25 * self.field_rate_hz:
+            raise ConfigError("wind.frequency_range_hz", self.frequency_range_hz,
+                              f"the highest gust frequency must be at most a quarter of wind.field_rate_hz "
+                              f"({self.field_rate_hz:g} Hz): a field held between samples passes less of it")
 
 
 def gust_psd(f_hz: np.ndarray, spectrum: str, sigma: float, U: float, L: float) -> np.ndarray:
@@ -71,6 +76,13 @@ def gust_psd(f_hz: np.ndarray, spectrum: str, sigma: float, U: float, L: float) 
     if spectrum == "kaimal":
         return sigma**2 * (4.0 * L / U) / (1.0 + 6.0 * n) ** (5.0 / 3.0)
     return sigma**2 * (4.0 * L / U) / (1.0 + 70.8 * n**2) ** (5.0 / 6.0)
+
+
+def band_variance(edges_hz: np.ndarray, spectrum: str, sigma: float, U: float, L: float) -> np.ndarray:
+    """Variance of the gust spectrum in each band [edges[i], edges[i+1]] (m^2/s^2): each mode carries its whole
+    band, so the field's band variances follow the spectrum wherever a mode's frequency falls inside its band."""
+    sub = np.geomspace(edges_hz[:-1], edges_hz[1:], 17, axis=1)  # (M, 17) per band
+    return np.trapezoid(gust_psd(sub, spectrum, sigma, U, L), sub, axis=1)
 
 
 class WindField:
@@ -92,9 +104,8 @@ class WindField:
         U_c = max(U, 0.5)  # advection speed of the frozen turbulence
         for comp_dir, ratio in ((e, 1.0), (e_perp, cfg.lateral_ratio), (np.array([0.0, 0, 1]), cfg.vertical_ratio)):
             f = np.sqrt(edges[1:] * edges[:-1]) * np.exp(rng.uniform(-0.3, 0.3, M) * np.log(edges[1] / edges[0]))
-            df = np.diff(edges)
             sigma = ratio * sigma_u
-            a = np.sqrt(2.0 * gust_psd(f, cfg.gust_spectrum, sigma, max(U, 1e-6), cfg.integral_length_m) * df)
+            a = np.sqrt(2.0 * band_variance(edges, cfg.gust_spectrum, sigma, max(U, 1e-6), cfg.integral_length_m))
             if sigma > 0:  # renormalise the truncated band to the requested variance
                 a *= sigma / math.sqrt(0.5 * np.sum(a**2))
             k_along = 2 * math.pi * f / U_c

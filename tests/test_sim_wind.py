@@ -4,6 +4,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+import scipy.integrate
+import scipy.signal
 import trimesh
 
 from sim.scene import Scene, SceneConfig
@@ -107,3 +109,29 @@ def test_spectrum_integrates_to_variance():
     for kind in ("kaimal", "von_karman"):
         S = gust_psd(f, kind, sigma=1.0, U=3.0, L=3.0)
         assert np.trapezoid(S, f) == pytest.approx(1.0, rel=0.1)
+
+
+def test_gust_band_variance_follows_the_kaimal_spectrum_to_20_hz():
+    """Along-wind gusts at a point, 600 s at 100 Hz, 4 seeds: each band's variance is the Kaimal integral over the
+    band (S(f) = sigma^2 4 (L/U) / (1 + 6 f L/U)^(5/3)), scaled as the field is to sigma_u over its frequency range.
+    Bands start and end on the edges of the field's log-spaced mode bins (one mode somewhere in each bin), and the
+    field reaches past the twigs' first modes (5-11 Hz) up to 20 Hz."""
+    U, I, L = 3.0, 0.35, 3.0
+    cfg = WindConfig(mean_speed_mps=U, turbulence_intensity=I, direction_deg=0.0, integral_length_m=L)
+    lo, hi = cfg.frequency_range_hz
+    assert hi >= 15.0
+    s2 = (I * U) ** 2
+    kaimal = lambda f: s2 * 4 * L / U / (1 + 6 * f * L / U) ** (5 / 3)  # noqa: E731
+    scale = s2 / scipy.integrate.quad(kaimal, lo, hi)[0]
+    edges = np.geomspace(lo, hi, cfg.n_modes + 1)
+    cut = [np.searchsorted(edges, x) for x in (0.5, 5.0, 10.0, 15.0)]  # bin edges at or just above these
+    bands = [(edges[0], edges[cut[0]]), (edges[cut[0]], edges[cut[1]]), (edges[cut[1]], hi), (edges[cut[2]], hi),
+             (edges[cut[3]], hi)]
+    t = np.arange(0.0, 600.0, 0.01)
+    for seed in range(4):
+        field = WindField(cfg, seed=seed)
+        u = np.array([field.velocity(np.array([[0.5, 0.0, 1.5]]), ti)[0, 0] for ti in t]) - U
+        f, P = scipy.signal.periodogram(u, 100.0, window="hann")
+        ratio = [np.trapezoid(P[(f >= a) & (f < b)], f[(f >= a) & (f < b)])
+                 / (scale * scipy.integrate.quad(kaimal, a, b)[0]) for a, b in bands]
+        np.testing.assert_allclose(ratio, 1.0, atol=0.05, err_msg=f"seed {seed}: {np.round(ratio, 3)}")
