@@ -5,7 +5,8 @@ so the tree keeps swaying while the arm moves, and the arm's own dynamics, servo
 with branches are simulated rather than assumed. Two kinds of motion:
 
 * `move_joints`: a minimum-jerk joint-space profile to an IK solution (transfers between poses);
-* `move_linear`: a straight cutter path (the approach), re-solved by a few IK iterations each tick.
+* `move_linear`: a cutter path that arrives along the approach axis (`approach_point`), re-solved by a few
+  IK iterations each tick; `move_tracking`: the same path re-aimed every tick at a moving goal (the servo).
 
 The servos are PD position actuators, force = kp (ctrl - q) - kv qdot, which lag a moving target by
 (kv / kp) qdot (0.2 s on the big joints). The controller therefore sends ctrl = q_des + (kv / kp) qdot_des:
@@ -17,6 +18,7 @@ pair that touches now and did not one step earlier.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -34,13 +36,13 @@ class ControllerConfig:
     """Control rate, speed limits and settling of the physical arm."""
 
     control_hz: float = 50.0
-    max_joint_speed_rad_s: float = 2.0  # peak speed of a joint-space transfer
+    max_joint_speed_rad_s: float = 3.0  # peak speed of a joint-space transfer (the UR5e's joints: pi rad/s)
     min_move_s: float = 0.1
-    approach_speed_m_s: float = 0.25  # cutter speed along a straight approach
+    approach_speed_m_s: float = 0.5  # peak cutter speed along an approach (the UR5e's tool: 1 m/s)
     ik_iters_per_tick: int = 3
     settle_speed_rad_s: float = 0.02  # settled: every joint slower than this ...
     settle_error_rad: float = 1e-3  # ... and this close to its command
-    settle_max_s: float = 0.3
+    settle_max_s: float = 0.1
 
     def __post_init__(self) -> None:
         V.in_range("controller.control_hz", self.control_hz, 1.0, 1000.0)
@@ -49,6 +51,33 @@ class ControllerConfig:
             V.positive(f"controller.{f}", getattr(self, f))
         V.non_negative("controller.settle_max_s", self.settle_max_s)
         V.positive_int("controller.ik_iters_per_tick", self.ik_iters_per_tick)
+
+
+def _charged(kind: str):
+    """Charge the simulated time a motion method takes to the budget's "phase:kind" stage."""
+    def wrap(method):
+        @functools.wraps(method)
+        def charged(self, *args, **kwargs):
+            with self.budget.stage(f"{self.phase}:{kind}"):
+                return method(self, *args, **kwargs)
+        return charged
+    return wrap
+
+
+def approach_point(p0: np.ndarray, goal: np.ndarray, axis: np.ndarray, progress: float) -> np.ndarray:
+    """Point at `progress` (0 -> p0, 1 -> goal) of a path that ends moving along `axis` onto the goal.
+
+    With d the distance from p0 to the goal along the axis and e the rest of the offset (across the
+    axis), the point is goal - (1 - m) d axis + (1 - m)^2 e: it starts at p0 and its lateral offset
+    vanishes quadratically, so the last part of the approach runs along the axis (the blades come in
+    across the stem instead of sweeping sideways into it)."""
+    p0, goal = np.asarray(p0, float), np.asarray(goal, float)
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    off = goal - p0
+    d = float(off @ a)
+    e = p0 - (goal - d * a)
+    r = 1.0 - progress
+    return goal - r * d * a + r * r * e
 
 
 def min_jerk(s: float) -> float:
@@ -80,8 +109,12 @@ class ArmController:
         self.kv_over_kp = -scene.model.actuator_biasprm[act, 2] / scene.model.actuator_gainprm[act, 0]
         self.ctrl_range = scene.model.actuator_ctrlrange[act].copy()
         self.contact_events = 0
+        self.contact_log: list[tuple[str, int, int]] = []  # (phase, geom, geom) of every contact event
         self._pairs: set[tuple[int, int]] = set()
         self.ignore_geoms = np.zeros(scene.model.ngeom, dtype=bool)  # e.g. the target shoot the blades must touch
+        # Simulated seconds per "phase:motion" (the cycle-time budget); the episode sets `phase` to its state.
+        self.budget = StageTimer(clock=lambda: float(scene.data.time))
+        self.phase = ""
 
     # ------------------------------------------------------------------ state
     @property
@@ -116,7 +149,10 @@ class ArmController:
             for _ in range(n):
                 sc.step(1)
                 pairs = self._contact_pairs() if sc.data.ncon else set()
-                self.contact_events += len(pairs - self._pairs)
+                new = pairs - self._pairs
+                if new:
+                    self.contact_events += len(new)
+                    self.contact_log.extend((self.phase, a, b) for a, b in sorted(new))
                 self._pairs = pairs
 
     def tick(self, q_target: np.ndarray, qdot_target: np.ndarray | None = None) -> None:
@@ -128,17 +164,20 @@ class ArmController:
         if self.on_tick is not None:
             self.on_tick()
 
+    @_charged("hold")
     def hold(self, seconds: float) -> None:
         """Keep the current command for (about) `seconds`."""
         for _ in range(max(0, int(round(seconds * self.config.control_hz)))):
             self.tick(self.q_cmd)
 
+    @_charged("capture")
     def advance_to(self, t: float) -> None:
         """Step physics (holding the command) until the simulated time reaches t (nearest step)."""
         n = int(round((t - self.scene.time) / self.scene.model.opt.timestep))
         self.step_physics(max(0, n))
 
     # ------------------------------------------------------------------ motions
+    @_charged("transfer")
     def move_joints(self, q_goal: np.ndarray, max_speed_rad_s: float | None = None) -> float:
         """Minimum-jerk joint-space move from the current command to q_goal; returns its duration in s."""
         cfg = self.config
@@ -153,9 +192,11 @@ class ArmController:
             self.tick(q0 + min_jerk(k / n) * (q_goal - q0), min_jerk_rate(k / n) / T * (q_goal - q0))
         return T
 
+    @_charged("linear")
     def move_linear(self, p_goal: np.ndarray, axis: np.ndarray, speed_m_s: float | None = None,
                     up: np.ndarray | None = None) -> float:
-        """Straight cutter path from where the command puts it now to p_goal, IK re-solved every tick."""
+        """Cutter path from where the command puts it now to p_goal, arriving along `axis` (approach_point,
+        min-jerk in time), IK re-solved every tick. A retreat along the axis is a straight line."""
         cfg = self.config
         speed = speed_m_s or cfg.approach_speed_m_s
         with self.timer.stage("ik"):
@@ -167,39 +208,42 @@ class ArmController:
         for k in range(1, n + 1):
             q_prev = q
             with self.timer.stage("ik"):
-                q = self.ik.iterate(q, p0 + min_jerk(k / n) * (p_goal - p0), axis, CUTTER_SITE,
+                q = self.ik.iterate(q, approach_point(p0, p_goal, axis, min_jerk(k / n)), axis, CUTTER_SITE,
                                     cfg.ik_iters_per_tick, up=up)
             self.tick(q, (q - q_prev) * cfg.control_hz)
         return n / cfg.control_hz
 
-    def move_tracking(self, goal: Callable[[], np.ndarray], axis: np.ndarray, up: np.ndarray | None = None,
-                      speed_m_s: float | None = None, hold_max_s: float = 0.0,
+    @_charged("servo")
+    def move_tracking(self, goal: Callable[[float | None], np.ndarray], axis: np.ndarray,
+                      up: np.ndarray | None = None, speed_m_s: float | None = None, hold_max_s: float = 0.0,
                       window_m: float = 0.0) -> float:
-        """A straight cutter approach to a moving goal: `goal()` is asked every tick (it may capture frames
-        and re-localize) and the min-jerk path from the start is re-aimed at its answer; after the path's
+        """The approach of `move_linear` to a moving goal: `goal(remaining_s)` is asked every tick with the
+        time left on the path (None before the path is planned; it may capture frames, re-localize and
+        predict the pick point at the cut) and the min-jerk path from the start is re-aimed at its answer; after the path's
         duration the cutter keeps following the goal until it is within `window_m` of the cutter (the
         blade window) or `hold_max_s` passes. Returns the time taken."""
         cfg = self.config
         speed = speed_m_s or cfg.approach_speed_m_s
         with self.timer.stage("ik"):
             p0, _ = self.ik.site_pose(self.q_cmd, CUTTER_SITE)
-        target = np.asarray(goal(), float)
+        target = np.asarray(goal(None), float)
         n = max(1, int(math.ceil(max(cfg.min_move_s, 1.875 * float(np.linalg.norm(target - p0)) / speed)
                                  * cfg.control_hz)))
         n_hold = int(round(hold_max_s * cfg.control_hz))
         q = self.q_cmd.copy()
         for k in range(1, n + n_hold + 1):
             if k > 1:
-                target = np.asarray(goal(), float)
+                target = np.asarray(goal(max(0, n - k + 1) / cfg.control_hz), float)
             if k > n and float(np.linalg.norm(self.cutter_pos() - target)) <= window_m:
                 return (k - 1) / cfg.control_hz
             q_prev = q
             with self.timer.stage("ik"):
-                q = self.ik.iterate(q, p0 + min_jerk(min(k, n) / n) * (target - p0), axis, CUTTER_SITE,
+                q = self.ik.iterate(q, approach_point(p0, target, axis, min_jerk(min(k, n) / n)), axis, CUTTER_SITE,
                                     cfg.ik_iters_per_tick, up=up)
             self.tick(q, (q - q_prev) * cfg.control_hz)
         return (n + n_hold) / cfg.control_hz
 
+    @_charged("settle")
     def settle(self, max_s: float | None = None) -> float:
         """Hold until every joint is slow and at its command (or max_s passes); returns the time taken."""
         cfg = self.config

@@ -39,7 +39,7 @@ from harvest.survey import Candidate, merge_candidates
 from harvest.timing import StageTimer
 from perception.deproject import Intrinsics
 from perception.pipeline import (CameraModel, Localization, LocalizeConfig, Status, TargetLocalizer,
-                                 predict_position, single_frame_world)
+                                 predict_reverting, single_frame_world)
 from perception.metrics3d import keypoint_errors_mm
 from sim import validate as V
 from sim.arm import CAMERA_SITE
@@ -52,6 +52,7 @@ DEFAULT_SURVEY_POINTS_M: tuple[tuple[float, float, float], ...] = (
 
 
 APPROACHES: tuple[str, ...] = ("open-loop", "servo")
+OBSERVE_POSES: tuple[str, ...] = ("precut", "standoff")
 
 
 class State(enum.Enum):
@@ -77,8 +78,12 @@ class EpisodeConfig:
     localization: LocalizeConfig = field(default_factory=LocalizeConfig)
     targets: int = 10  # K: attempts before the episode ends
     time_budget_s: float = 120.0  # simulated seconds
-    standoff_m: float = 0.35
-    precut_offset_m: float = 0.05
+    standoff_m: float = 0.35  # camera distance of the separate observation pose (observe="standoff", fallback)
+    precut_offset_m: float = 0.12  # pre-cut pose: the cutter this far before the pick point along the approach;
+    # observed from there, the camera sees the pick point at about 0.22 m (beyond the D435i's 0.175 m minimum)
+    observe: str = "precut"  # "precut": the N frames come from the pre-cut pose (no transfer between observing
+    # and approaching); "standoff": a camera pose `standoff_m` away first, then a transfer to the pre-cut pose
+    retreat_m: float = 0.03  # back out this far along the approach after the cut
     cut_tolerance_m: float = 0.01
     localization_tolerance_m: float = 0.01
     min_score: float = 0.3
@@ -86,11 +91,9 @@ class EpisodeConfig:
     survey_standoff_m: float = 0.55
     obstacle_radius_m: float = 0.35  # branch copies within this distance of the target enter the IK
     obstacle_exclusion_m: float = 0.03  # ... except those this close to the pick point (the blades must reach it)
-    approach: str = "open-loop"  # "servo": observe from the pre-cut pose, camera in the loop through the approach
-    servo_precut_offset_m: float = 0.12  # servo: pre-cut (and observation) distance; the camera then sees the
-    # pick point at about 0.22 m, beyond the D435i's minimum depth range
-    servo_latency_s: float = 0.0  # servo: how far ahead of the last fused state the pick point is predicted by the
-    # damped constant-velocity model (0: the latest fused point; extrapolating sway hurt in the CI scene at 5 m/s)
+    approach: str = "open-loop"  # "servo": camera in the loop through the approach, sway-predicted cut
+    servo_revert_s: float = 0.05  # servo: time constant of the mean-reverting sway prediction over the time left
+    # from the last frame to the cut (perception.pipeline.predict_reverting; 0 = the window mean)
     servo_window_m: float = 0.004  # servo: the cut triggers once the predicted pick point is this close ...
     servo_hold_max_s: float = 0.2  # ... or this long after the approach path ends
     reacquire_gate_m: float = 0.025  # re-acquisition gate around the survey's pick point in still air ...
@@ -102,7 +105,10 @@ class EpisodeConfig:
         V.positive_int("targets", self.targets)
         V.positive("time_budget_s", self.time_budget_s)
         V.positive("standoff_m", self.standoff_m)
-        V.non_negative("precut_offset_m", self.precut_offset_m)
+        V.positive("precut_offset_m", self.precut_offset_m)
+        V.non_negative("retreat_m", self.retreat_m)
+        if self.observe not in OBSERVE_POSES:
+            raise V.ConfigError("observe", self.observe, f"choose from {' '.join(OBSERVE_POSES)}")
         V.positive("cut_tolerance_m", self.cut_tolerance_m)
         V.positive("localization_tolerance_m", self.localization_tolerance_m)
         V.in_range("oracle_miss_rate", self.oracle_miss_rate, 0.0, 1.0)
@@ -111,8 +117,7 @@ class EpisodeConfig:
         V.positive("reacquire_gate_m", self.reacquire_gate_m)
         if self.approach not in APPROACHES:
             raise V.ConfigError("approach", self.approach, f"choose from {' '.join(APPROACHES)}")
-        V.positive("servo_precut_offset_m", self.servo_precut_offset_m)
-        V.non_negative("servo_latency_s", self.servo_latency_s)
+        V.non_negative("servo_revert_s", self.servo_revert_s)
         V.non_negative("servo_window_m", self.servo_window_m)
         V.non_negative("servo_hold_max_s", self.servo_hold_max_s)
         V.non_negative("reacquire_gate_per_wind2_m", self.reacquire_gate_per_wind2_m)
@@ -162,6 +167,7 @@ class EpisodeResult:
     sim_s: float
     wall_s: float
     split_s: dict[str, float]
+    split_sim_s: dict[str, float] = field(default_factory=dict)  # simulated s per "state:motion" (cycle budget)
 
 
 class NullRecorder:
@@ -233,6 +239,7 @@ class Episode:
 
     def _set_state(self, state: State, **info) -> None:
         self.state = state
+        self.controller.phase = state.value
         self.progress(state.value, info)
 
     def capture(self) -> Frame:
@@ -319,31 +326,32 @@ class Episode:
         return cands
 
     def _plan(self, pick: np.ndarray, stem: np.ndarray | None, with_obstacles: bool = True,
-              rng: np.random.Generator | None = None):
-        """IK for observation, pre-cut and cut poses of a pick point, or None if any is unreachable
+              rng: np.random.Generator | None = None, standoff: bool | None = None):
+        """IK for the pre-cut and cut poses of a pick point (and, with `standoff` - default: when the episode
+        observes from there - the camera's standoff observation pose), or None if any is unreachable
         (restarts draw from `rng`, default the arm IK's own stream)."""
         cfg = self.config
+        standoff = cfg.observe == "standoff" if standoff is None else standoff
         axis = approach_axis(pick, self.base, stem)
         # Tool y along the stem, pointing down it: the same wrist roll as the upright camera views.
         up = -stem if stem is not None and np.all(np.isfinite(stem)) else np.array([0.0, 0.0, -1.0])
         with self.timer.stage("ik"):
             self.ik.set_obstacles(self.obstacles_near(pick) if with_obstacles else [])
-            obs = self.ik.solve(pick - cfg.standoff_m * axis, axis, q0=self.controller.q_cmd, site=CAMERA_SITE,
-                                up=np.array([0.0, 0.0, 1.0]), rng=rng)
-            if not obs.converged:
-                return None
-            pre = self.ik.solve(pick - cfg.precut_offset_m * axis, axis, q0=obs.q, up=up, rng=rng)
+            q0 = self.controller.q_cmd
+            plan = {"axis": axis, "up": up}
+            if standoff:
+                obs = self.ik.solve(pick - cfg.standoff_m * axis, axis, q0=q0, site=CAMERA_SITE,
+                                    up=np.array([0.0, 0.0, 1.0]), rng=rng)
+                if not obs.converged:
+                    return None
+                plan["q_obs"] = q0 = obs.q
+            pre = self.ik.solve(pick - cfg.precut_offset_m * axis, axis, q0=q0, up=up, rng=rng)
             if not pre.converged:
                 return None
             cut = self.ik.solve(pick, axis, q0=pre.q, up=up, rng=rng)
             if not cut.converged:
                 return None
-            plan = {"axis": axis, "up": up, "q_obs": obs.q, "q_pre": pre.q, "q_cut": cut.q}
-            if cfg.approach == "servo":  # the servo observes from its pre-cut pose instead of a separate transfer
-                view = self.ik.solve(pick - cfg.servo_precut_offset_m * axis, axis, q0=pre.q, up=up, rng=rng)
-                if not view.converged:
-                    return None
-                plan["q_view"] = view.q
+            plan.update(q_pre=pre.q, q_cut=cut.q)
         return plan
 
     def _localize(self, frames: list[Frame], predicted_world: np.ndarray, gate_m: float) -> Localization:
@@ -354,26 +362,34 @@ class Episode:
             np.stack([f.T_world_camera for f in frames]), np.array([f.t for f in frames]),
             [self.context(f, first + i) for i, f in enumerate(frames)], predicted_world, gate_m)
 
-    def _servo_goal(self, loc: Localization, frames: list[Frame], pick: np.ndarray) -> Callable[[], np.ndarray]:
-        """The goal the servoed approach asks every control tick: while the pick point is beyond the camera's
-        minimum depth range, a new frame per tick re-fuses the last N frames (the same pipeline, the target
-        re-acquired in a tight gate); the goal is the latest fused pick point, predicted `servo_latency_s` ahead."""
+    def _servo_goal(self, loc: Localization, frames: list[Frame], pick: np.ndarray) -> Callable[[float | None],
+                                                                                              np.ndarray]:
+        """The goal the servoed approach asks every control tick with the time left on its path: while the pick
+        point is beyond the camera's minimum depth range, a new frame per tick re-fuses the last N frames (the
+        same pipeline, the target re-acquired in a tight gate); the goal is the pick point predicted at the cut,
+        from the last fused state and the window's mean, over the time from the last frame to the cut."""
         cfg = self.config
         lc = cfg.localization
-        state = {"p": pick.copy(), "v": np.nan_to_num(loc.velocity_world[PICK_INDEX])}
+        state = {"p": pick.copy(), "mean": np.asarray(loc.mean_world[PICK_INDEX], float), "t": frames[-1].t}
+        if not np.isfinite(state["mean"]).all():
+            state["mean"] = pick.copy()
         window = list(frames[-lc.frames:])
         min_z = cfg.scene.camera.min_z_m + 0.01
+        speed = cfg.controller.approach_speed_m_s
 
-        def goal() -> np.ndarray:
+        def goal(remaining_s: float | None) -> np.ndarray:
             T = window[-1].T_world_camera
             if float((state["p"] - T[:3, 3]) @ T[:3, 2]) > min_z:
                 window.append(self.capture())
                 del window[0]
                 new = self._localize(window, state["p"], self.reacquire_gate_m())
-                p = new.keypoints_world[PICK_INDEX]
+                p, m = new.keypoints_world[PICK_INDEX], new.mean_world[PICK_INDEX]
                 if np.isfinite(p).all() and np.linalg.norm(p - state["p"]) < self.reacquire_gate_m():
-                    state.update(p=p, v=np.nan_to_num(new.velocity_world[PICK_INDEX]))
-            self._servo_pick = predict_position(state["p"], state["v"], cfg.servo_latency_s, lc)
+                    state.update(p=p, mean=m if np.isfinite(m).all() else p, t=window[-1].t)
+            if remaining_s is None:  # before the path is planned: its min-jerk duration to the current estimate
+                remaining_s = 1.875 * float(np.linalg.norm(state["p"] - self.controller.cutter_pos())) / speed
+            horizon = self.scene.time + remaining_s - state["t"]
+            self._servo_pick = predict_reverting(state["p"], state["mean"], horizon, cfg.servo_revert_s)
             return self._servo_pick
 
         return goal
@@ -420,17 +436,21 @@ class Episode:
         contacts0 = self.controller.contact_events
         gate_m = self.reacquire_gate_m()
         servo = cfg.approach == "servo"
+        at_precut = cfg.observe == "precut"
         self._set_state(State.OBSERVE)
-        frames = self.observe(plan["q_view"] if servo else plan["q_obs"])
+        frames = self.observe(plan["q_pre"] if at_precut else plan["q_obs"])
         self._set_state(State.LOCALIZE)
         loc = self._localize(frames, cand.pick_world, gate_m)
-        if servo and not np.isfinite(loc.keypoints_world[PICK_INDEX]).all():
-            # The close, oblique pre-cut view can miss the pick point: observe from the far pose, cut open-loop.
-            servo = False
-            self._set_state(State.OBSERVE)
-            frames = self.observe(plan["q_obs"])
-            self._set_state(State.LOCALIZE)
-            loc = self._localize(frames, cand.pick_world, gate_m)
+        if at_precut and not np.isfinite(loc.keypoints_world[PICK_INDEX]).all():
+            # The close pre-cut view can miss the pick point (out of the image, occluded): look again from the
+            # standoff pose, then transfer to the pre-cut pose.
+            far = self._plan(cand.pick_world, None, standoff=True)
+            if far is not None:
+                at_precut = False
+                self._set_state(State.OBSERVE)
+                frames = self.observe(far["q_obs"])
+                self._set_state(State.LOCALIZE)
+                loc = self._localize(frames, cand.pick_world, gate_m)
         det = loc.detection
         gi = self._gt_index(det.shoot_id if det is not None else cand.shoot_id_hint,
                             loc.keypoints_world[PICK_INDEX] if loc.detected else cand.pick_world)
@@ -460,21 +480,23 @@ class Episode:
             return stop("gate miss: the fused pick point left the re-acquisition gate")
         stem = loc.keypoints_world[PICK_INDEX - 1] - pick
         stem = stem if np.isfinite(stem).all() and np.linalg.norm(stem) > 1e-4 else None
-        plan = self._plan(pick, stem) or self._plan(pick, None)
+        plan = self._plan(pick, stem, standoff=False) or self._plan(pick, None, standoff=False)
         if plan is None:
             return stop(self._unreachable_note(gt))
         if gi is not None:
             self.controller.ignore_geoms[:] = sc.geom_shoot == gi
         self._set_state(State.PRECUT)
-        if servo:  # already at the pre-cut pose the frames came from: no transfer
-            self._set_state(State.APPROACH)
+        if not at_precut:  # observed from the standoff pose: transfer to the pre-cut pose
+            self.controller.move_joints(plan["q_pre"])
+            self.controller.settle()
+        # else: at the survey estimate's pre-cut pose already; the approach path absorbs the difference to the
+        # fused point's and arrives along its axis (approach_point)
+        self._set_state(State.APPROACH)
+        if servo:
             self.controller.move_tracking(self._servo_goal(loc, frames, pick), plan["axis"], up=plan["up"],
                                           hold_max_s=cfg.servo_hold_max_s, window_m=cfg.servo_window_m)
             pick = self._servo_pick
         else:
-            self.controller.move_joints(plan["q_pre"])
-            self.controller.settle()
-            self._set_state(State.APPROACH)
             self.controller.move_linear(pick, plan["axis"], up=plan["up"])
             self.controller.settle()
         self._set_state(State.CUT)
@@ -492,7 +514,8 @@ class Episode:
         if res.cut_success:
             sc.remove_shoot(gi)
         self._set_state(State.RETREAT)
-        self.controller.move_linear(pick - cfg.precut_offset_m * plan["axis"], plan["axis"], up=plan["up"])
+        if cfg.retreat_m > 0:
+            self.controller.move_linear(pick - cfg.retreat_m * plan["axis"], plan["axis"], up=plan["up"])
         self.controller.ignore_geoms[:] = False
         res.cycle_time_s = sc.time - t_start
         return res
@@ -528,7 +551,7 @@ class Episode:
         detected = sum(1 for s in self.in_scope if s in self.survey_hits)
         return EpisodeResult(cfg, results, in_scope, detected, self.unreachable,
                              sum(r.contacts for r in results), self.scene.time, self.timer.wall_s(),
-                             self.timer.split())
+                             self.timer.split(), dict(self.controller.budget.seconds))
 
 
 def run_episode(config: EpisodeConfig, recorder=None, progress=None, scene: Scene | None = None) -> EpisodeResult:

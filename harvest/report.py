@@ -75,7 +75,8 @@ def build_report(result, version: str) -> dict:
         "targets": [target_entry(t) for t in result.targets],
         "metrics": {k: (_num(v) if isinstance(v, float) else v) for k, v in metrics.items()},
         "timing": {"wall_s": round(result.wall_s, 3), "sim_s": round(result.sim_s, 4),
-                   "split_wall_s": {k: round(v, 3) for k, v in result.split_s.items()}},
+                   "split_wall_s": {k: round(v, 3) for k, v in result.split_s.items()},
+                   "split_sim_s": {k: round(v, 4) for k, v in result.split_sim_s.items()}},
     }
 
 

@@ -1,38 +1,43 @@
-"""Wall-time accounting by stage (physics, rendering, perception, fusion, IK, ...) for reports and benchmarks."""
+"""Time accounting by stage: wall seconds (physics, rendering, perception, fusion, IK, ...) for reports and
+benchmarks, and simulated seconds (the cycle-time budget: which state and which motion the arm spends its
+time in) with the same class on the simulation's clock."""
 
 from __future__ import annotations
 
 import time
 from collections import defaultdict
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Callable, Iterator
 
 STAGES: tuple[str, ...] = ("physics", "rendering", "perception", "fusion", "ik", "recording")
 
 
 class StageTimer:
-    """Accumulates wall seconds per stage; nested stages are charged to the innermost one only."""
+    """Accumulates seconds of `clock` (default: wall time) per stage; nested stages are charged to the
+    innermost one only."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], float] = time.perf_counter) -> None:
+        self.clock = clock
         self.seconds: dict[str, float] = defaultdict(float)
         self._stack: list[list] = []  # [stage, start, child seconds]
-        self.t0 = time.perf_counter()
+        self.t0 = clock()
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
-        entry = [name, time.perf_counter(), 0.0]
+        entry = [name, self.clock(), 0.0]
         self._stack.append(entry)
         try:
             yield
         finally:
             self._stack.pop()
-            total = time.perf_counter() - entry[1]
+            total = self.clock() - entry[1]
             self.seconds[name] += total - entry[2]
             if self._stack:
                 self._stack[-1][2] += total
 
     def wall_s(self) -> float:
-        return time.perf_counter() - self.t0
+        """Seconds of the clock since the timer was made."""
+        return self.clock() - self.t0
 
     def split(self) -> dict[str, float]:
         """Seconds per stage (every name of STAGES present), plus 'other' for the unaccounted rest."""
@@ -40,3 +45,10 @@ class StageTimer:
         out.update({k: v for k, v in self.seconds.items() if k not in out})
         out["other"] = max(0.0, self.wall_s() - sum(out.values()))
         return out
+
+
+def budget_per_cycle(seconds: dict[str, float], cycles: int) -> dict[str, float]:
+    """Mean seconds per cycle of each stage (e.g. per attempted cut), largest first; {} when cycles < 1."""
+    if cycles < 1:
+        return {}
+    return {k: v / cycles for k, v in sorted(seconds.items(), key=lambda kv: -kv[1])}

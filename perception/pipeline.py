@@ -396,6 +396,21 @@ def predict_position(position: np.ndarray, velocity: np.ndarray, horizon_s: floa
     return np.asarray(position, float) + (tau * (1.0 - np.exp(-h / tau)))[..., None] * np.nan_to_num(velocity)
 
 
+def predict_reverting(position: np.ndarray, mean: np.ndarray, horizon_s: float | np.ndarray,
+                      time_constant_s: float) -> np.ndarray:
+    """A swaying point ``horizon_s`` after it was last fused at ``position``, by a mean-reverting model:
+    mean + (position - mean) exp(-horizon / time_constant), with ``mean`` its position averaged over the
+    observed window (the sway's equilibrium estimate). Twig modes of a few Hz decorrelate the point within
+    ~0.1 s, so over a longer horizon the best guess is the mean, not the last position or an extrapolation
+    (docs/harvest.md, "Sway-aware cut"). A time constant of 0 gives the mean for any horizon > 0."""
+    h = np.asarray(horizon_s, float)
+    if time_constant_s < 0:
+        raise LocalizeError("time_constant_s", time_constant_s, "must be >= 0 seconds")
+    w = np.where(h <= 0, 1.0, np.exp(-h / time_constant_s) if time_constant_s > 0 else 0.0)
+    p, m = np.asarray(position, float), np.asarray(mean, float)
+    return m + np.asarray(w)[..., None] * (p - m)
+
+
 # ------------------------------------------------------------------ one window
 @dataclass(frozen=True, eq=False)
 class FusedKeypoints:
@@ -403,6 +418,7 @@ class FusedKeypoints:
 
     world: np.ndarray  # (S, K, 3) m, NaN where unknown
     velocity: np.ndarray  # (S, K, 3) m/s (kalman; 0 for the array rules), NaN where unknown
+    window_mean: np.ndarray  # (S, K, 3) m: the mean of the accepted per-frame points (kalman; else = world)
     depth_m: np.ndarray  # (S, K) planar depth of the estimate in the last frame's camera
     rule_used: np.ndarray  # (S, K) estimator names: none / single / mean / median / kalman / rs-temporal
     n_used: np.ndarray  # (S, K) samples or measurements that entered the fusion
@@ -450,6 +466,10 @@ def fuse_window(uv_px: np.ndarray, consistent: np.ndarray, samples_m: np.ndarray
         cov = measurement_covariance(cam, R_wc, camera, config)
         kf = kalman_fuse(world, keep, times_s, cov, config)
         est, vel = kf.position, kf.velocity
+        took = keep & np.isfinite(world).all(axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(took[..., None], world, 0.0).sum(axis=-2) / took.sum(axis=-1)[..., None]
+        mean = np.where(np.isfinite(est), mean, np.nan)
         n_used, sigma = kf.n_used, kf.sigma_m
         rule_used = np.where(np.isfinite(est).all(axis=-1), KALMAN_RULE, "none").astype(object)
         status = _status(finite_uv.any(axis=-1), finite_uv.any(axis=-1), has_depth, est)
@@ -470,10 +490,11 @@ def fuse_window(uv_px: np.ndarray, consistent: np.ndarray, samples_m: np.ndarray
         cam = deproject_to_axis(camera.intrinsics, last_uv, z, radius)
         est = cam @ R_wc[-1].T + t_wc[-1]
         vel = np.where(np.isfinite(est), 0.0, np.nan)
+        mean = est
         n_used, sigma = fused.n_valid, fused.sigma
         status = _status(finite_uv.any(axis=-1), finite_uv[..., -1], has_depth, est)
     depth = (est - t_wc[-1]) @ R_wc[-1][:, 2]
-    return FusedKeypoints(est, vel, depth, rule_used, np.asarray(n_used), np.asarray(sigma, float), status)
+    return FusedKeypoints(est, vel, mean, depth, rule_used, np.asarray(n_used), np.asarray(sigma, float), status)
 
 
 
@@ -525,6 +546,7 @@ class Localization:
     detection: Detection | None
     keypoints_world: np.ndarray  # (K, 3) m at the last frame
     velocity_world: np.ndarray  # (K, 3) m/s (kalman), 0 for the array rules
+    mean_world: np.ndarray  # (K, 3) m: mean of the window's accepted per-frame points (kalman; else = keypoints)
     tracks_px: np.ndarray  # (K, N, 2) NaN where lost
     consistent: np.ndarray  # (K, N) frames that passed the 2-D consistency check
     depth_m: np.ndarray  # (K,) planar depth in the last frame
@@ -538,7 +560,7 @@ class Localization:
     def missed(cls, n_keypoints: int, n_frames: int, reason: str) -> "Localization":
         nan = np.full(n_keypoints, np.nan)
         return cls(False, None, np.full((n_keypoints, 3), np.nan), np.full((n_keypoints, 3), np.nan),
-                   np.full((n_keypoints, n_frames, 2), np.nan), np.zeros((n_keypoints, n_frames), bool), nan,
+                   np.full((n_keypoints, 3), np.nan), np.full((n_keypoints, n_frames, 2), np.nan), np.zeros((n_keypoints, n_frames), bool), nan,
                    ["none"] * n_keypoints, np.zeros(n_keypoints, int), nan.copy(),
                    np.full(n_keypoints, Status.NOT_REPORTED, np.int8), reason)
 
@@ -608,7 +630,7 @@ class TargetLocalizer:
                                 rs_depth)
         status = fused.status[0]
         reason = "" if status[self.pick_index] == Status.OK else STATUS_NAMES[status[self.pick_index]]
-        return Localization(True, det, fused.world[0], fused.velocity[0], tracks.uv_px[0], tracks.consistent[0],
+        return Localization(True, det, fused.world[0], fused.velocity[0], fused.window_mean[0], tracks.uv_px[0], tracks.consistent[0],
                             fused.depth_m[0], [str(r) for r in fused.rule_used[0]], fused.n_used[0],
                             fused.sigma_m[0], status, reason)
 

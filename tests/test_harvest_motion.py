@@ -1,0 +1,50 @@
+"""Issue 11 item 6: the approach path that arrives along the approach axis, and the simulated-time budget."""
+
+import numpy as np
+import pytest
+
+from harvest.controller import approach_point, min_jerk
+from harvest.timing import StageTimer, budget_per_cycle
+
+
+def test_approach_point_starts_at_p0_ends_at_the_goal_and_arrives_along_the_axis():
+    p0 = np.array([0.10, 0.02, -0.01])  # 2 cm and -1 cm across the axis, 10 cm before the goal along it
+    goal = np.array([0.0, 0.0, 0.0])
+    axis = np.array([-1.0, 0.0, 0.0])
+    assert np.allclose(approach_point(p0, goal, axis, 0.0), p0)
+    assert np.allclose(approach_point(p0, goal, axis, 1.0), goal)
+    # goal - (1 - m) d axis + (1 - m)^2 e with d = 0.10 and e = (0, 0.02, -0.01), by hand at m = 0.5:
+    assert np.allclose(approach_point(p0, goal, axis, 0.5), [0.05, 0.005, -0.0025])
+    # the end tangent is along the axis: the lateral offset shrinks quadratically, the axial one linearly
+    eps = 1e-4
+    tangent = approach_point(p0, goal, axis, 1.0) - approach_point(p0, goal, axis, 1.0 - eps)
+    assert np.allclose(tangent / np.linalg.norm(tangent), axis, atol=1e-3)
+
+
+def test_approach_point_on_the_axis_is_a_straight_line():
+    goal = np.array([0.3, -0.2, 1.5])
+    axis = np.array([0.6, 0.0, 0.8])
+    p0 = goal - 0.12 * axis
+    for m in np.linspace(0, 1, 7):
+        assert np.allclose(approach_point(p0, goal, axis, m), p0 + m * (goal - p0))
+    back = goal - 0.03 * axis  # a retreat: from the goal back along the axis
+    assert np.allclose(approach_point(goal, back, axis, min_jerk(0.5)), goal + 0.5 * (back - goal))
+
+
+def test_stage_timer_on_a_simulated_clock_charges_the_innermost_stage():
+    t = [0.0]
+    timer = StageTimer(clock=lambda: t[0])
+    with timer.stage("observe:transfer"):
+        t[0] += 0.4
+        with timer.stage("observe:settle"):
+            t[0] += 0.1
+        t[0] += 0.05
+    with timer.stage("approach:linear"):
+        t[0] += 0.3
+    assert timer.seconds["observe:transfer"] == pytest.approx(0.45)
+    assert timer.seconds["observe:settle"] == pytest.approx(0.1)
+    assert timer.wall_s() == pytest.approx(0.85)
+    per = budget_per_cycle(dict(timer.seconds), 2)
+    assert list(per) == ["observe:transfer", "approach:linear", "observe:settle"]
+    assert per["approach:linear"] == pytest.approx(0.15)
+    assert budget_per_cycle({"a": 1.0}, 0) == {}
