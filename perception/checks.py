@@ -38,7 +38,7 @@ class Check:
 
 
 def _fmt(x: float) -> str:
-    return f"{x:g}"
+    return f"{int(x):,}" if float(x).is_integer() and abs(x) >= 1e4 else f"{x:g}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,7 +65,8 @@ class Number(Check):
             rng = f" {'<' if self.hi_open else '<='} {_fmt(self.hi)}"
         else:
             rng = ""
-        return f"{kind}{rng}{' ' + self.unit if self.unit else ''}"
+        unit = (f" {self.unit}" if rng else f" ({self.unit})") if self.unit else ""
+        return f"{kind}{rng}{unit}"
 
     @property
     def metavar(self) -> str | None:  # type: ignore[override]
@@ -169,7 +170,10 @@ class Range(Check):
         return f"a (min, max) pair with min <= max, each {self.item.describe()}"
 
     def check(self, name: str, value: Any) -> Any:
-        Seq(self.item, 2).check(name, value)
+        try:
+            Seq(self.item, 2).check(name, value)
+        except ConfigError:  # a pair is one setting: the error names it whole
+            raise ConfigError(name, value, f"must be {self.describe()}") from None
         if float(value[0]) > float(value[1]):
             raise ConfigError(name, value, f"must be {self.describe()}")
         return value
@@ -251,16 +255,54 @@ def flag_type(check: Check) -> Callable[[str], Any]:
     return convert
 
 
-def flag(cls: type, name: str, help: str | None = None, default: Any = dataclasses.MISSING) -> dict[str, Any]:
+def flag(cls: type, name: str, help: str | None = None, default: Any = dataclasses.MISSING,
+         show_default: bool = True) -> dict[str, Any]:
     """add_argument keywords for the declared field `cls.name`: type with the check, metavar, default, help with
     the range and default. `default` overrides the field's default (e.g. None for 'take it from the config')."""
     check, text, field_default = declared(cls, name)
     value = field_default if default is dataclasses.MISSING else default
+    shown = field_default if value is None else value  # None: 'take the config's', whose default is shown
+    shown = " ".join(map(str, shown)) if isinstance(shown, tuple) else shown
     kwargs: dict[str, Any] = {"type": flag_type(check), "default": value,
-                              "help": f"{help or text} ({check.describe()}; default {value})".strip()}
+                              "help": f"{help or text} ({check.describe()}"
+                                      + (f"; default {shown})" if show_default else ")")}
+    if isinstance(check, (Range, Seq)):  # several values: each checked by argparse, the whole by the config
+        item = check.item
+        kwargs["nargs"] = 2 if isinstance(check, Range) else (check.length or "+")
+        kwargs["type"] = flag_type(item)
+        if isinstance(check, Range):
+            kwargs["metavar"] = ("MIN", "MAX")
+        elif item.metavar:
+            kwargs["metavar"] = item.metavar
+        return kwargs
     if isinstance(check, OneOf):
         kwargs["choices"] = check.choices
         kwargs.pop("type")
     elif check.metavar:
         kwargs["metavar"] = check.metavar
     return kwargs
+
+
+def positive(unit: str = "", hi: float | None = None) -> Number:
+    """A finite number > 0 (and <= hi)."""
+    return Number(0.0, hi, lo_open=True, unit=unit)
+
+
+def non_negative(unit: str = "", hi: float | None = None) -> Number:
+    """A finite number >= 0 (and <= hi)."""
+    return Number(0.0, hi, unit=unit)
+
+
+def integer(lo: int | None = None, hi: int | None = None, unit: str = "") -> Number:
+    """An integer in [lo, hi] (numpy integers included, booleans not)."""
+    return Number(lo, hi, integer=True, unit=unit)
+
+
+def fraction() -> Number:
+    """A number in [0, 1] (a probability or a share)."""
+    return Number(0.0, 1.0)
+
+
+def pair(lo: float | None = None, hi: float | None = None, unit: str = "", integer: bool = False) -> Range:
+    """A (min, max) pair with lo <= min <= max <= hi."""
+    return Range(Number(lo, hi, integer=integer, unit=unit))

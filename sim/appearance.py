@@ -14,29 +14,22 @@ import cv2
 import mujoco
 import numpy as np
 
+from perception.checks import Checked, Flag, fraction, integer, pair, spec
 from sim import textures
-from sim import validate as V
 
 
 @dataclass(frozen=True)
-class LightingConfig:
+class LightingConfig(Checked):
     """Sun (directional light) and sky randomisation ranges; one draw per scene seed."""
 
-    sun_elevation_deg: tuple[float, float] = (25.0, 70.0)
-    sun_azimuth_deg: tuple[float, float] = (-180.0, 180.0)
-    sun_intensity: tuple[float, float] = (0.55, 0.95)
-    ambient: tuple[float, float] = (0.20, 0.35)
-    headlight: float = 0.25
-    shadows: bool = True
-    shadow_size_px: int = 1024
-
-    def __post_init__(self) -> None:
-        V.ordered_pair("lighting.sun_elevation_deg", self.sun_elevation_deg, 0.0, 90.0)
-        V.ordered_pair("lighting.sun_azimuth_deg", self.sun_azimuth_deg, -360.0, 360.0)
-        V.ordered_pair("lighting.sun_intensity", self.sun_intensity, 0.0, 2.0)
-        V.ordered_pair("lighting.ambient", self.ambient, 0.0, 1.0)
-        V.in_range("lighting.headlight", self.headlight, 0.0, 1.0)
-        V.positive_int("lighting.shadow_size_px", self.shadow_size_px)
+    PREFIX = "lighting"
+    sun_elevation_deg: tuple[float, float] = spec((25.0, 70.0), pair(0.0, 90.0, "deg"), "sun elevation range")
+    sun_azimuth_deg: tuple[float, float] = spec((-180.0, 180.0), pair(-360.0, 360.0, "deg"), "sun azimuth range")
+    sun_intensity: tuple[float, float] = spec((0.55, 0.95), pair(0.0, 2.0), "sun diffuse intensity range")
+    ambient: tuple[float, float] = spec((0.20, 0.35), pair(0.0, 1.0), "ambient light range")
+    headlight: float = spec(0.25, fraction(), "headlight (camera-borne fill light) intensity")
+    shadows: bool = spec(True, Flag(), "render shadows")
+    shadow_size_px: int = spec(1024, integer(1, 16384, "px"), "shadow map side")
 
 
 N_YOUNG, N_MATURE, N_BUD = 4, 3, 2

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from sim import validate as V
+from perception.checks import Checked, Number, Seq, positive, spec
+from perception.errors import ConfigError
 
 # Universal Robots UR5e DH parameters (m, rad), from UR's published table.
 UR5E_D = (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996)
@@ -32,28 +33,28 @@ CAMERA_NAME = "wrist_d435i"
 
 
 @dataclass(frozen=True)
-class ArmConfig:
+class ArmConfig(Checked):
     """Placement, servo gains and tool geometry of the arm."""
 
-    base_pos_m: tuple[float, float, float] = (1.55, 0.0, 1.60)  # top of the pedestal
-    base_yaw_deg: float = 180.0  # base x axis points at the tree (UR a2, a3 < 0: pan 0 reaches away from it)
-    kp_nm_per_rad: tuple[float, float] = (2000.0, 500.0)  # (shoulder/elbow, wrist)
-    kv_nms_per_rad: tuple[float, float] = (400.0, 60.0)
-    cutter_length_m: float = 0.14  # flange to the cutter blades along tool +z
-    camera_offset_m: tuple[float, float, float] = (0.0, -0.065, 0.045)  # flange frame
-    survey_q_rad: tuple[float, ...] = (0.602, -4.453, 2.664, 1.789, -0.969, -3.142)  # canopy in view
+    PREFIX = "arm"
+    base_pos_m: tuple[float, float, float] = spec((1.55, 0.0, 1.60), Seq(Number(unit="m"), 3),
+                                                  "top of the pedestal, world frame")
+    base_yaw_deg: float = spec(180.0, Number(unit="deg"),
+                               "base x axis azimuth (180: at the tree; UR a2, a3 < 0: pan 0 reaches away from it)")
+    kp_nm_per_rad: tuple[float, float] = spec((2000.0, 500.0), Seq(positive("N m/rad"), 2),
+                                              "position gains (shoulder/elbow, wrist)")
+    kv_nms_per_rad: tuple[float, float] = spec((400.0, 60.0), Seq(positive("N m s/rad"), 2),
+                                               "velocity gains (shoulder/elbow, wrist)")
+    cutter_length_m: float = spec(0.14, positive("m", 1.0), "flange to the cutter blades along tool +z")
+    camera_offset_m: tuple[float, float, float] = spec((0.0, -0.065, 0.045), Seq(Number(-0.5, 0.5, unit="m"), 3),
+                                                       "wrist camera position in the flange frame")
+    survey_q_rad: tuple[float, ...] = spec((0.602, -4.453, 2.664, 1.789, -0.969, -3.142),
+                                           Seq(Number(-2 * math.pi, 2 * math.pi, unit="rad"), 6),
+                                           "joint angles of the survey pose (canopy in view)")
 
-    def __post_init__(self) -> None:
-        for i, v in enumerate(self.base_pos_m):
-            V.finite(f"arm.base_pos_m[{i}]", v)
-        V.positive("arm.base_pos_m[2]", self.base_pos_m[2])
-        V.finite("arm.base_yaw_deg", self.base_yaw_deg)
-        for f in ("kp_nm_per_rad", "kv_nms_per_rad"):
-            for i, v in enumerate(getattr(self, f)):
-                V.positive(f"arm.{f}[{i}]", v)
-        V.positive("arm.cutter_length_m", self.cutter_length_m)
-        if len(self.survey_q_rad) != 6:
-            raise V.ConfigError("arm.survey_q_rad", self.survey_q_rad, "must have 6 joint angles")
+    def check(self) -> None:
+        if self.base_pos_m[2] <= 0:
+            raise ConfigError("arm.base_pos_m[2]", self.base_pos_m[2], "must be > 0 (the pedestal top is above ground)")
 
 
 def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:

@@ -29,13 +29,20 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 import sim  # noqa: F401  (MUJOCO_GL)
-import mujoco
-
-from sim import validate as V
-from sim.errors import ConfigError
+from perception.checks import (
+    Checked,
+    Number,
+    Text,
+    fraction,
+    integer,
+    non_negative,
+    pair,
+    spec,
+)
 from sim.scene import Frame, Scene, SceneConfig
 
 OCCLUDER_GEOM = "occluder_geom"
@@ -43,65 +50,40 @@ PARKED = np.array([0.0, 0.0, -5.0])
 JITTERED_MATERIALS = ("mat_young", "mat_mature", "mat_bud")
 # Narrower shoots are not labelled: a few leaf pixels no annotator can tell apart as one bud, three leaves.
 MIN_BOX_SIDE_PX = 12.0
+MAX_IMAGES = 1_000_000  # about three days of rendering on two cores
 
 
 @dataclass(frozen=True)
-class RenderConfig:
+class RenderConfig(Checked):
     """How many views, from which trees, and the randomisation ranges of each view."""
 
-    images: int = 100
-    seed: int = 0
-    resolution: str = "640x480"
-    images_per_tree: int = 25
-    n_shoots: tuple[int, int] = (8, 14)
-    distance_m: tuple[float, float] = (0.3, 1.2)  # camera to the aimed shoot, log-uniform: the wrist camera's range
-    camera_height_m: tuple[float, float] = (1.5, 2.5)
-    azimuth_deg: float = 75.0  # camera azimuth about the tree axis: facing +- this
-    roll_deg: float = 20.0
-    aim_jitter_fraction: float = 0.5  # aim point offset, as a fraction of the half field of view
-    wind_advance_s: tuple[float, float] = (0.02, 0.5)
-    wind_speed_mps: tuple[float, float] = (0.5, 4.0)
-    sun_elevation_deg: tuple[float, float] = (10.0, 80.0)
-    sun_intensity: tuple[float, float] = (0.45, 1.1)
-    backlight_probability: float = 0.2
-    shade_probability: float = 0.2
-    shade_intensity: tuple[float, float] = (0.05, 0.3)
-    ambient: tuple[float, float] = (0.12, 0.45)
-    headlight: tuple[float, float] = (0.1, 0.4)
-    colour_jitter: float = 0.15  # per-channel std of the material colour multipliers
-    fog_probability: float = 0.15
-    fog_visibility_m: tuple[float, float] = (4.0, 25.0)  # meteorological visibility, beta = 3.912 / V
-    occluder_probability: float = 0.35
-    branch_occluder_fraction: float = 0.4
-    min_box_side_px: float = MIN_BOX_SIDE_PX
-
-    def __post_init__(self) -> None:
-        """Check every range, naming the field."""
-        V.positive_int("images", self.images)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError("seed", self.seed, "must be an integer >= 0")
-        V.positive_int("images_per_tree", self.images_per_tree)
-        lo, hi = self.n_shoots
-        if not (isinstance(lo, int) and isinstance(hi, int) and 1 <= lo <= hi):
-            raise ConfigError("n_shoots", self.n_shoots, "must be integers 1 <= lo <= hi")
-        V.ordered_pair("distance_m", self.distance_m, 0.05, 10.0)
-        V.ordered_pair("camera_height_m", self.camera_height_m, 0.1, 10.0)
-        V.in_range("azimuth_deg", self.azimuth_deg, 0.0, 180.0)
-        V.in_range("roll_deg", self.roll_deg, 0.0, 180.0)
-        V.in_range("aim_jitter_fraction", self.aim_jitter_fraction, 0.0, 1.0)
-        V.ordered_pair("wind_advance_s", self.wind_advance_s, 0.0, 10.0)
-        V.ordered_pair("wind_speed_mps", self.wind_speed_mps, 0.0, 30.0)
-        V.ordered_pair("sun_elevation_deg", self.sun_elevation_deg, 0.0, 90.0)
-        V.ordered_pair("sun_intensity", self.sun_intensity, 0.0, 3.0)
-        V.ordered_pair("shade_intensity", self.shade_intensity, 0.0, 3.0)
-        V.ordered_pair("ambient", self.ambient, 0.0, 1.0)
-        V.ordered_pair("headlight", self.headlight, 0.0, 1.0)
-        V.ordered_pair("fog_visibility_m", self.fog_visibility_m, 0.1, 1e4)
-        V.in_range("colour_jitter", self.colour_jitter, 0.0, 1.0)
-        for name in ("backlight_probability", "shade_probability", "fog_probability", "occluder_probability",
-                     "branch_occluder_fraction"):
-            V.in_range(name, getattr(self, name), 0.0, 1.0)
-        V.non_negative("min_box_side_px", self.min_box_side_px)
+    images: int = spec(100, integer(1, MAX_IMAGES), "images to render")
+    seed: int = spec(0, integer(0), "dataset seed (trees, views, randomisation)")
+    resolution: str = spec("640x480", Text(), "image size WxH")
+    images_per_tree: int = spec(25, integer(1), "views rendered per tree")
+    n_shoots: tuple[int, int] = spec((8, 14), pair(1, 200, integer=True), "shoots per tree (range)")
+    distance_m: tuple[float, float] = spec((0.3, 1.2), pair(0.05, 10.0, "m"),
+                                           "camera to the aimed shoot, log-uniform: the wrist camera's range")
+    camera_height_m: tuple[float, float] = spec((1.5, 2.5), pair(0.1, 10.0, "m"), "camera height range")
+    azimuth_deg: float = spec(75.0, Number(0.0, 180.0, unit="deg"), "camera azimuth about the tree axis: facing +- this")
+    roll_deg: float = spec(20.0, Number(0.0, 180.0, unit="deg"), "camera roll range +-")
+    aim_jitter_fraction: float = spec(0.5, fraction(), "aim point offset, as a fraction of the half field of view")
+    wind_advance_s: tuple[float, float] = spec((0.02, 0.5), pair(0.0, 10.0, "s"), "wind simulated before a view")
+    wind_speed_mps: tuple[float, float] = spec((0.5, 4.0), pair(0.0, 25.0, "m/s"), "mean wind speed range")
+    sun_elevation_deg: tuple[float, float] = spec((10.0, 80.0), pair(0.0, 90.0, "deg"), "sun elevation range")
+    sun_intensity: tuple[float, float] = spec((0.45, 1.1), pair(0.0, 3.0), "sun intensity range")
+    backlight_probability: float = spec(0.2, fraction(), "share of views with the sun behind the canopy")
+    shade_probability: float = spec(0.2, fraction(), "share of views in shade")
+    shade_intensity: tuple[float, float] = spec((0.05, 0.3), pair(0.0, 3.0), "sun intensity range in shade")
+    ambient: tuple[float, float] = spec((0.12, 0.45), pair(0.0, 1.0), "ambient light range")
+    headlight: tuple[float, float] = spec((0.1, 0.4), pair(0.0, 1.0), "headlight range")
+    colour_jitter: float = spec(0.15, fraction(), "per-channel std of the material colour multipliers")
+    fog_probability: float = spec(0.15, fraction(), "share of views with fog")
+    fog_visibility_m: tuple[float, float] = spec((4.0, 25.0), pair(0.1, 1e4, "m"),
+                                                 "meteorological visibility, beta = 3.912 / V")
+    occluder_probability: float = spec(0.35, fraction(), "share of views with a foreground occluder")
+    branch_occluder_fraction: float = spec(0.4, fraction(), "share of occluders that are branches")
+    min_box_side_px: float = spec(MIN_BOX_SIDE_PX, non_negative("px"), "narrower shoots are not labelled")
 
 
 @dataclass
@@ -110,7 +92,7 @@ class View:
 
     index: int
     tree_seed: int
-    sample: "object"  # perception.data.sample.Sample
+    sample: object  # perception.data.sample.Sample
     frame: Frame
     params: dict
     render_s: float  # scene building, physics and rendering

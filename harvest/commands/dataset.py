@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from perception.checks import flag
+from sim.dataset_render import RenderConfig
 from sim.errors import ConfigError
 
 IMGSZ = re.compile(r"^(\d+)x(\d+)$")
@@ -27,18 +29,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Render domain-randomised views of freshly generated trees, labelled with boxes "
                                    "and 8 keypoints from the simulator (docs/dataset-format.md). Actions: "
                                    "import-labelme, preview.")
-    p.add_argument("--images", type=int, default=None, help="number of images to render")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (default 0): same seed, same files")
+    p.add_argument("--images", **flag(RenderConfig, "images", "images to render (needed to render)", default=None,
+                                      show_default=False))
+    p.add_argument("--seed", **flag(RenderConfig, "seed", help="dataset seed: same seed, same files"))
     p.add_argument("--out", type=Path, default=None, help="output folder")
     p.add_argument("--imgsz", default="640x480",
                    help="WxH of the stored images (default 640x480); rendered at 640x480 or 848x480 and resized")
     p.add_argument("--split", type=float, nargs=3, default=(0.7, 0.1, 0.2), metavar=("TRAIN", "VAL", "TEST"),
                    help="split fractions (default 0.7 0.1 0.2)")
-    p.add_argument("--images-per-tree", type=int, default=25, help="a new tree every this many images (25)")
-    p.add_argument("--distance-m", type=float, nargs=2, default=None, metavar=("MIN", "MAX"),
-                   help="camera to aimed shoot, log-uniform (default 0.3 1.2; close range e.g. 0.25 0.65)")
-    p.add_argument("--camera-height-m", type=float, nargs=2, default=None, metavar=("MIN", "MAX"),
-                   help="camera height above ground (default 1.5 2.5)")
+    p.add_argument("--images-per-tree", **flag(RenderConfig, "images_per_tree", help="a new tree every this many images"))
+    p.add_argument("--distance-m", **flag(RenderConfig, "distance_m", default=None,
+                                          help="camera to aimed shoot, log-uniform (close range e.g. 0.25 0.65)"))
+    p.add_argument("--camera-height-m", **flag(RenderConfig, "camera_height_m", default=None,
+                                               help="camera height above ground"))
     p.add_argument("--overwrite", action="store_true", help="replace existing dataset outputs in --out")
     p.set_defaults(func=run_render, action=None)
     actions = p.add_subparsers(dest="action", metavar="ACTION")
@@ -83,18 +86,13 @@ def _splits(args: argparse.Namespace):
     return SplitConfig(*args.split, seed=args.seed)
 
 
-MAX_IMAGES = 1_000_000  # about three days of rendering on two cores
-
-
 def run_render(args: argparse.Namespace) -> int:
     """Render, label and write the dataset; print the summary."""
     from perception.data.summary import format_summary
-    from sim.dataset_render import RenderConfig, render_dataset
+    from sim.dataset_render import render_dataset
 
     if args.images is None or args.out is None:
         raise ConfigError("--images/--out", None, "rendering needs --images N and --out DIR")
-    if not 1 <= args.images <= MAX_IMAGES:
-        raise ConfigError("--images", args.images, f"must be an integer in [1, {MAX_IMAGES:,}]")
     resolution, imgsz = render_resolution(*parse_imgsz(args.imgsz))
     ranges = {name: tuple(getattr(args, name)) for name in ("distance_m", "camera_height_m")
               if getattr(args, name, None) is not None}
