@@ -14,6 +14,7 @@ import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path
 
 import mujoco
@@ -139,7 +140,8 @@ class ShootTruth:
 
 @dataclass
 class Frame:
-    """One captured RGB-D frame with its ground truth."""
+    """One captured RGB-D frame; its ground truth is computed from what was captured the first time `truth` is
+    read (frames nobody scores cost no ground truth), or is None for capture(ground_truth=False)."""
 
     t: float
     rgb: np.ndarray  # (H, W, 3) uint8
@@ -147,7 +149,18 @@ class Frame:
     depth_ideal_m: np.ndarray  # (H, W) float32 planar depth, inf = background
     seg_shoot: np.ndarray  # (H, W) int32 shoot index, -1 elsewhere
     T_world_camera: np.ndarray  # (4, 4)
-    truth: ShootTruth | None
+    truth_source: Callable[[], ShootTruth] | None = field(default=None, repr=False, compare=False)
+    _truth: ShootTruth | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def truth(self) -> ShootTruth | None:
+        if self._truth is None and self.truth_source is not None:
+            self._truth, self.truth_source = self.truth_source(), None
+        return self._truth
+
+    @truth.setter
+    def truth(self, value: ShootTruth | None) -> None:
+        self._truth, self.truth_source = value, None
 
 
 class Scene:
@@ -237,9 +250,7 @@ class Scene:
         self.drag_area = np.array([e.area_m2 for e in drag])
         self.drag_plate = np.array([e.kind == "plate" for e in drag])
         self.drag_root = m.body_rootid[self.drag_body]
-        self._drag_bodies, inverse = np.unique(self.drag_body, return_inverse=True)
-        self._drag_scatter = np.zeros((len(self._drag_bodies), len(drag)))  # sums elements into their bodies
-        self._drag_scatter[inverse, np.arange(len(drag))] = 1.0
+        self._drag_bodies, self._drag_slot = np.unique(self.drag_body, return_inverse=True)  # element -> body slot
         self.arm_qadr = np.array([m.jnt_qposadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINT_NAMES])
         self.arm_dofadr = np.array([m.jnt_dofadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINT_NAMES])
         self.arm_actuators = np.array([name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, f"act_{j}") for j in JOINT_NAMES])
@@ -286,11 +297,11 @@ class Scene:
 
     def drag_element_forces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per drag element: world centre (P,3), axis (P,3) and aerodynamic force (P,3) now."""
-        m, d = self.model, self.data
+        d = self.data
         b = self.drag_body
         R = d.xmat[b].reshape(-1, 3, 3)
-        centre = d.xpos[b] + (R @ self.drag_center[:, :, None])[:, :, 0]  # (P, 3)
-        axis = (R @ self.drag_axis[:, :, None])[:, :, 0]  # (P, 3)
+        centre = d.xpos[b] + np.einsum("pij,pj->pi", R, self.drag_center)  # (P, 3)
+        axis = np.einsum("pij,pj->pi", R, self.drag_axis)  # (P, 3)
         # Point velocity from the com-based spatial velocity cvel = [omega, v at subtree_com of root].
         cvel = d.cvel[b]
         v = cvel[:, 3:] + cross(cvel[:, :3], centre - d.subtree_com[self.drag_root])
@@ -304,18 +315,26 @@ class Scene:
         return centre, axis, F
 
     def apply_wind(self) -> None:
-        """Write this step's aerodynamic forces (and their moments about each body's CoM) into xfrc_applied."""
+        """Write the aerodynamic forces now (and their moments about each body's CoM) into xfrc_applied, summed
+        per body by index: cost linear in the number of drag elements."""
         d = self.data
         centre, _, F = self.drag_element_forces()
-        torque = cross(centre - d.xipos[self.drag_body], F)
-        d.xfrc_applied[self._drag_bodies] = self._drag_scatter @ np.concatenate([F, torque], axis=1)  # [force, torque]
+        ft = np.concatenate([F, cross(centre - d.xipos[self.drag_body], F)], axis=1)  # (P, 6) [force, torque]
+        n = len(self._drag_bodies)
+        d.xfrc_applied[self._drag_bodies] = np.stack(
+            [np.bincount(self._drag_slot, weights=ft[:, j], minlength=n) for j in range(6)], axis=1)
 
     def step(self, n: int = 1) -> None:
-        """Advance n physics steps with wind; an unstable step raises SimulationError (never a silent reset)."""
+        """Advance n physics steps with wind; an unstable step raises SimulationError (never a silent reset).
+
+        With wind.drag_update = "field" the drag is recomputed when the gust field is sampled (every
+        1/field_rate_hz) and held in between; "step" recomputes it every step (docs/simulator.md: the difference)."""
         d = self.data
+        every_step = self.wind.cfg.drag_update == "step"
         for _ in range(n):
             t = d.time
-            self.apply_wind()
+            if every_step or t >= self._wind_next_t or self._wind_u is None:
+                self.apply_wind()
             mujoco.mj_step(self.model, d)
             if d.warning[BAD_QACC].number or not np.isfinite(d.qpos).all():  # MuJoCo has reset the state
                 raise SimulationError(
@@ -347,14 +366,23 @@ class Scene:
             raise ConfigError("camera", camera, "must be 'wrist' or 'free'")
         return self.cam_id if camera == "wrist" else self.free_cam_id
 
-    def render_passes(self, camera: str = "wrist") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render_passes(self, camera: str = "wrist", shadows: bool | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Plain MuJoCo passes: RGB (H,W,3), planar depth (H,W) m and segmentation (H,W,2): two rasterisations,
-        the colour pass and one segmentation pass whose colour (ids) and depth buffers are both read back."""
+        the colour pass (shadows as `lighting.shadows` says unless `shadows` is given, with a
+        `lighting.shadow_size_px` map) and one segmentation pass, never shadowed, whose colour (ids) and depth
+        buffers are both read back."""
         r = self.renderer
         cam = self._camera_id(camera)
         r.update_scene(self.data, camera=cam, scene_option=self._scene_option)
-        rgb = r.render().copy()
-        depth, seg = self._depth_and_segmentation(r)
+        flags = r.scene.flags.copy()
+        try:
+            r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.config.lighting.shadows if shadows is None else shadows
+            rgb = r.render().copy()
+            r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False  # only geometry matters here
+            depth, seg = self._depth_and_segmentation(r)
+        finally:
+            np.copyto(r.scene.flags, flags)
         return rgb, depth, seg
 
     @staticmethod
@@ -391,9 +419,10 @@ class Scene:
             depth, seg = np.flipud(depth).copy(), np.flipud(seg).copy()
         return depth, seg
 
-    def capture(self, ground_truth: bool = True, camera: str = "wrist") -> Frame:
-        """Render the wrist (or free) camera and emulate the D435i: RGB, aligned z16 depth, ground truth."""
-        rgb, depth, seg = self.render_passes(camera)
+    def capture(self, ground_truth: bool = True, camera: str = "wrist", shadows: bool | None = None) -> Frame:
+        """Render the wrist (or free) camera and emulate the D435i: RGB, aligned z16 depth, and the ground truth of
+        this instant (computed when first read). `shadows` overrides lighting.shadows for the RGB pass."""
+        rgb, depth, seg = self.render_passes(camera, shadows)
         is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
         geom = np.where(is_geom, seg[..., 0], -1)
         far = self.model.vis.map.zfar * self.model.stat.extent
@@ -409,16 +438,21 @@ class Scene:
                 thin_px = np.where(np.isfinite(r), 2 * r * cam.depth_focal_px / depth_m, np.inf)
             z16 = self.noise.apply(depth_m, thin_px)
         T = camera_pose(self.data, self._camera_id(camera))
-        truth = self.truth(T, seg_shoot, depth_m) if ground_truth else None
+        source = None
+        if ground_truth:
+            kw, removed = self.keypoints_world().copy(), self.removed.copy()
+            source = lambda: self.truth(T, seg_shoot, depth_m, kw, removed)  # this instant's state
         return Frame(t=self.time, rgb=rgb, depth_z16=z16, depth_ideal_m=depth_m, seg_shoot=seg_shoot,
-                     T_world_camera=T, truth=truth)
+                     T_world_camera=T, truth_source=source)
 
-    def truth(self, T_world_camera: np.ndarray, seg_shoot: np.ndarray, depth_m: np.ndarray) -> ShootTruth:
-        """Keypoints in world and pixels, visibility from z-buffer and segmentation, boxes."""
-        kw = self.keypoints_world().copy()
+    def truth(self, T_world_camera: np.ndarray, seg_shoot: np.ndarray, depth_m: np.ndarray,
+              keypoints_world: np.ndarray | None = None, removed: np.ndarray | None = None) -> ShootTruth:
+        """Keypoints in world and pixels, visibility from z-buffer and segmentation, boxes (keypoints and cut shoots
+        as now unless given)."""
+        kw = self.keypoints_world().copy() if keypoints_world is None else keypoints_world
         uv, z = project(self.intrinsics, T_world_camera, kw)
         vis = visibility(uv, z, seg_shoot, depth_m, self.intrinsics.fx)
-        vis[self.removed] = 0
+        vis[self.removed if removed is None else removed] = 0
         box = union_with_keypoints(shoot_boxes(seg_shoot, len(self.shoot_ids)), uv, vis,
                                    self.intrinsics.width, self.intrinsics.height)
         return ShootTruth(ids=self.shoot_ids.copy(), keypoints_world=kw, keypoints_px=uv, keypoints_depth_m=z,
@@ -470,6 +504,7 @@ class Scene:
         m.geom_conaffinity[geoms] = 0
         self.removed[index] = True
         self.drag_active[self.drag_shoot == index] = False
+        self.data.xfrc_applied[self.drag_body[self.drag_shoot == index]] = 0.0  # no held drag on what is gone
 
     def arm_tree_contact_pairs(self) -> np.ndarray:
         """(n, 2) geom ids (arm geom, tree geom) of the active arm-tree contacts."""

@@ -1,7 +1,5 @@
 """Wind: drag magnitude against 0.5 rho Cd A U^2, sway in gusts, none without wind, determinism."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 import scipy.integrate
@@ -26,7 +24,7 @@ def test_leaf_drag_matches_quadratic_law():
     cfg = SceneConfig(wind=WindConfig(mean_speed_mps=5.0, turbulence_intensity=0.0))
     scene = Scene(cfg)
     m, d = scene.model, scene.data
-    centre, axis, F = scene.drag_element_forces()
+    centre, _, F = scene.drag_element_forces()
     U = scene.wind.velocity(centre, 0.0)
     rho, cd = cfg.wind.air_density_kgm3, cfg.wind.leaf_drag_coefficient
     checked = 0
@@ -121,7 +119,7 @@ def test_gust_band_variance_follows_the_kaimal_spectrum_to_20_hz():
     lo, hi = cfg.frequency_range_hz
     assert hi >= 15.0
     s2 = (I * U) ** 2
-    kaimal = lambda f: s2 * 4 * L / U / (1 + 6 * f * L / U) ** (5 / 3)  # noqa: E731
+    kaimal = lambda f: s2 * 4 * L / U / (1 + 6 * f * L / U) ** (5 / 3)
     scale = s2 / scipy.integrate.quad(kaimal, lo, hi)[0]
     edges = np.geomspace(lo, hi, cfg.n_modes + 1)
     cut = [np.searchsorted(edges, x) for x in (0.5, 5.0, 10.0, 15.0)]  # bin edges at or just above these
