@@ -24,7 +24,8 @@ from gymnasium import spaces
 
 from harvest.controller import ArmController
 from harvest.episode import Episode, EpisodeConfig
-from sim import validate as V
+from perception.checks import Checked, OneOf, integer, non_negative, positive, spec
+from perception.errors import ConfigError
 from sim.arm import CUTTER_SITE, JOINT_LIMIT_RAD
 from sim.keypoints import PICK_INDEX
 from sim.scene import Frame, Scene
@@ -36,24 +37,17 @@ REACH_BOUND_M = 2.0  # observation bound of the cutter around the arm base (the 
 
 
 @dataclass(frozen=True)
-class HarvestEnvConfig:
+class HarvestEnvConfig(Checked):
     """Scene, arm and scoring (an EpisodeConfig), the action space and the reward terms."""
 
     episode: EpisodeConfig = field(default_factory=lambda: EpisodeConfig(detector="oracle"))
-    action: str = "joint"  # joint-position deltas, or "cartesian": cutter position deltas solved by mink IK
-    max_steps: int = 3000  # truncation: 60 s at 50 Hz
-    cartesian_speed_m_s: float = 0.25  # largest cutter speed of a cartesian action
-    cut_reward: float = 1.0  # per shoot cut within cut_tolerance_m of its true pick point
-    contact_penalty: float = 0.1  # per new arm-tree contact
-    time_cost_per_s: float = 0.05  # per simulated second
-
-    def __post_init__(self) -> None:
-        V.one_of("action", self.action, ACTIONS)
-        V.positive_int("max_steps", self.max_steps)
-        V.positive("cartesian_speed_m_s", self.cartesian_speed_m_s)
-        V.non_negative("cut_reward", self.cut_reward)
-        V.non_negative("contact_penalty", self.contact_penalty)
-        V.non_negative("time_cost_per_s", self.time_cost_per_s)
+    action: str = spec("joint", OneOf(ACTIONS),
+                       "joint: joint-position deltas; cartesian: cutter position deltas solved by mink IK")
+    max_steps: int = spec(3000, integer(1), "truncation: 60 s at 50 Hz")
+    cartesian_speed_m_s: float = spec(0.25, positive("m/s", 2.0), "largest cutter speed of a cartesian action")
+    cut_reward: float = spec(1.0, non_negative(), "per shoot cut within cut_tolerance_m of its true pick point")
+    contact_penalty: float = spec(0.1, non_negative(), "per new arm-tree contact")
+    time_cost_per_s: float = spec(0.05, non_negative("1/s"), "per simulated second")
 
 
 class HarvestEnv(gym.Env):
@@ -64,7 +58,7 @@ class HarvestEnv(gym.Env):
     def __init__(self, config: HarvestEnvConfig | None = None, render_mode: str | None = None) -> None:
         self.config = config or HarvestEnvConfig()
         if render_mode not in (None, "rgb_array"):
-            raise V.ConfigError("render_mode", render_mode, "must be None or 'rgb_array'")
+            raise ConfigError("render_mode", render_mode, "must be None or 'rgb_array'")
         self.render_mode = render_mode
         ep = self.config.episode
         self.scene: Scene | None = None
@@ -124,7 +118,7 @@ class HarvestEnv(gym.Env):
     def step(self, action):
         a = np.asarray(action, np.float64).reshape(self.action_space.shape)
         if not np.isfinite(a).all():
-            raise V.ConfigError("action", action, "must be finite")
+            raise ConfigError("action", action, "must be finite")
         a = np.clip(a, self.action_space.low, self.action_space.high)
         ctl, sc, cfg = self.controller, self.scene, self.config
         q_cmd = ctl.q_cmd.copy()

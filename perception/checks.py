@@ -220,9 +220,15 @@ class Checked:
     """Base of the frozen configs with declared fields: checks run on construction, then `check()`."""
 
     PREFIX: ClassVar[str] = ""  # the dotted name errors use ('wind' -> 'wind.mean_speed_mps')
+    ERROR: ClassVar[type[ConfigError]] = ConfigError  # a module's own ConfigError subclass, if it has one
 
     def __post_init__(self) -> None:
-        check_fields(self, self.PREFIX)
+        try:
+            check_fields(self, self.PREFIX)
+        except ConfigError as exc:
+            if type(exc) is self.ERROR:
+                raise
+            raise self.ERROR(exc.field, exc.value, exc.reason) from None
         self.check()
 
     def check(self) -> None:

@@ -13,6 +13,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from perception.checks import Checked, fraction, integer, non_negative, spec
 from perception.errors import ConfigError
 from perception.keypoints import NUM_KEYPOINTS, VIS_PARTLY_OCCLUDED, VIS_VISIBLE
 
@@ -53,21 +54,13 @@ class Detector(ABC):
 
 
 @dataclass(frozen=True)
-class OracleConfig:
+class OracleConfig(Checked):
     """Noise and misses of the oracle detector."""
 
-    pixel_noise_px: float = 1.0  # std of the Gaussian added to each keypoint coordinate
-    miss_rate: float = 0.0  # probability that a detectable shoot is missed as a whole
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        """Check the ranges."""
-        if not (np.isfinite(self.pixel_noise_px) and self.pixel_noise_px >= 0):
-            raise DetectorError("pixel_noise_px", self.pixel_noise_px, "must be finite and >= 0")
-        if not 0.0 <= self.miss_rate <= 1.0:
-            raise DetectorError("miss_rate", self.miss_rate, "must be in [0, 1]")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise DetectorError("seed", self.seed, "must be a non-negative integer")
+    ERROR = DetectorError
+    pixel_noise_px: float = spec(1.0, non_negative("px"), "std of the Gaussian added to each keypoint coordinate")
+    miss_rate: float = spec(0.0, fraction(), "probability that a detectable shoot is missed as a whole")
+    seed: int = spec(0, integer(0), "noise seed")
 
 
 def _shoot_array(shoot: Mapping[str, Any], field: str, shape: tuple[int, ...]) -> np.ndarray:

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from perception.checks import Checked, Maybe, Number, fraction, integer, positive, spec
 from perception.deproject import Intrinsics
 from perception.depth_sampling import sample_depth
 from perception.errors import ConfigError, TeasimError
@@ -35,33 +36,22 @@ class RsTemporalConfigError(ConfigError):
 
 
 @dataclass(frozen=True)
-class RsTemporalConfig:
-    """SDK temporal-filter settings (defaults are the SDK's) and the software sensor's depth parameters."""
+class RsTemporalConfig(Checked):
+    """SDK temporal-filter settings (defaults are the SDK's) and the software sensor's depth parameters.
 
-    alpha: float = 0.4  # filter_smooth_alpha, [0, 1]
-    delta_32nd_px: float = 20.0  # filter_smooth_delta in disparity steps of 1/32 px, [1, 100]
-    persistence: int = 3  # holes_fill: 0 off, 1 valid 8/8, 2 two of last 3, 3 two of last 4, ... 8 always
-    depth_units_m: float = 0.001
-    baseline_mm: float = 50.0
-    fps: int = 90
+    The ranges are those pyrealsense2 2.59 accepts."""
+
+    ERROR = RsTemporalConfigError
+    alpha: float = spec(0.4, fraction(), "filter_smooth_alpha")
+    delta_32nd_px: float = spec(20.0, Number(1.0, 100.0), "filter_smooth_delta, in disparity steps of 1/32 px")
+    persistence: int = spec(3, integer(0, 8), "holes_fill: 0 off, 1 valid 8/8, 2 two of last 3, 3 two of last 4, "
+                                              "... 8 always")
+    depth_units_m: float = spec(0.001, positive("m"), "metres per depth unit")
+    baseline_mm: float = spec(50.0, positive("mm"), "stereo baseline")
+    fps: int = spec(90, integer(1, 1000), "frame rate")
     # Focal length the disparity transform uses: the depth imager's (camera.json depth_focal_px), since a
     # D435 filters before aligning to colour. None = the frames' own fx. It sets what delta means in depth.
-    disparity_focal_px: float | None = None
-
-    def __post_init__(self) -> None:
-        """Check every field against the range pyrealsense2 2.59 accepts."""
-        if not 0.0 <= self.alpha <= 1.0:
-            raise RsTemporalConfigError("alpha", self.alpha, "must be in [0, 1]")
-        if not 1.0 <= self.delta_32nd_px <= 100.0:
-            raise RsTemporalConfigError("delta_32nd_px", self.delta_32nd_px, "must be in [1, 100]")
-        if isinstance(self.persistence, bool) or self.persistence not in range(9):
-            raise RsTemporalConfigError("persistence", self.persistence, "must be an integer 0..8")
-        for field in ("depth_units_m", "baseline_mm", "fps", "disparity_focal_px"):
-            value = getattr(self, field)
-            if field == "disparity_focal_px" and value is None:
-                continue
-            if not (np.isfinite(value) and value > 0):
-                raise RsTemporalConfigError(field, value, "must be a finite number > 0")
+    disparity_focal_px: float | None = spec(None, Maybe(positive("px")), "focal length of the disparity transform")
 
 
 class RsTemporalFilter:

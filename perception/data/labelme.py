@@ -15,33 +15,34 @@ from pathlib import Path, PurePosixPath
 import cv2
 import numpy as np
 
-from perception.data.image_io import ImageReadError, read_image
+from perception.checks import Checked, Text, integer, non_negative, spec
 from perception.data.errors import DatasetError, LabelmeError
+from perception.data.image_io import ImageReadError, read_image
 from perception.data.sample import Instance, Sample
 from perception.data.splits import SplitConfig
 from perception.data.writer import DatasetWriter
 from perception.errors import ConfigError
-from perception.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, VIS_PARTLY_OCCLUDED, VIS_VISIBLE
+from perception.keypoints import (
+    KEYPOINT_NAMES,
+    NUM_KEYPOINTS,
+    VIS_PARTLY_OCCLUDED,
+    VIS_VISIBLE,
+)
 
 POINT_EDGE_TOLERANCE_PX = 0.5  # Labelme clicks may reach W and H; points this far past the pixel area are clamped
 
 
 @dataclass(frozen=True)
-class LabelmeConfig:
+class LabelmeConfig(Checked):
     """What a Labelme file must look like: the shoot label, how far a point may lie outside its box, size limit."""
 
-    shoot_label: str = "tea_shoot"
-    box_margin_px: float = 4.0
-    max_file_bytes: int = 64 * 1024 * 1024
+    shoot_label: str = spec("tea_shoot", Text(), "rectangle label of a shoot")
+    box_margin_px: float = spec(4.0, non_negative("px"), "how far a keypoint may lie outside its shoot's box")
+    max_file_bytes: int = spec(64 * 1024 * 1024, integer(1), "largest Labelme JSON file read")
 
-    def __post_init__(self) -> None:
-        """Reject an empty label, a negative margin or a non-positive size limit."""
-        if not isinstance(self.shoot_label, str) or not self.shoot_label or self.shoot_label in KEYPOINT_NAMES:
-            raise ConfigError("shoot_label", self.shoot_label, "must be a non-empty name that is not a keypoint name")
-        if not np.isfinite(self.box_margin_px) or self.box_margin_px < 0:
-            raise ConfigError("box_margin_px", self.box_margin_px, "must be a finite number >= 0")
-        if self.max_file_bytes < 1:
-            raise ConfigError("max_file_bytes", self.max_file_bytes, "must be >= 1")
+    def check(self) -> None:
+        if self.shoot_label in KEYPOINT_NAMES:
+            raise ConfigError("shoot_label", self.shoot_label, "must not be a keypoint name")
 
 
 @dataclass(frozen=True)

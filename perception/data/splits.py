@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from perception.checks import Checked, integer, non_negative, spec
 from perception.errors import ConfigError
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
@@ -13,19 +14,16 @@ FRACTION_SUM_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
-class SplitConfig:
+class SplitConfig(Checked):
     """Fractions of images per split (default 0.7/0.1/0.2, the paper's 7:2:1 train:test:val) and the shuffle seed."""
 
-    train_fraction: float = 0.7
-    val_fraction: float = 0.1
-    test_fraction: float = 0.2
-    seed: int = 0
+    train_fraction: float = spec(0.7, non_negative(), "share of images in train")
+    val_fraction: float = spec(0.1, non_negative(), "share of images in val")
+    test_fraction: float = spec(0.2, non_negative(), "share of images in test")
+    seed: int = spec(0, integer(0), "shuffle seed")
 
-    def __post_init__(self) -> None:
-        """Reject negative fractions and fractions that do not sum to 1."""
-        for name, value in zip(("train_fraction", "val_fraction", "test_fraction"), self.fractions):
-            if not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
-                raise ConfigError(name, value, "must be a finite number >= 0")
+    def check(self) -> None:
+        """The fractions sum to 1."""
         total = float(sum(self.fractions))
         if abs(total - 1.0) > FRACTION_SUM_TOLERANCE:
             raise ConfigError(
@@ -33,8 +31,6 @@ class SplitConfig:
                 self.fractions,
                 f"must sum to 1 within {FRACTION_SUM_TOLERANCE:g}, sums to {total!r}",
             )
-        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ConfigError("seed", self.seed, "must be an integer >= 0")
 
     @property
     def fractions(self) -> tuple[float, float, float]:
