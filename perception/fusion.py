@@ -23,16 +23,17 @@ from typing import NamedTuple
 
 import numpy as np
 
+from perception import d435
 from perception.errors import ConfigError
 
 RULES: tuple[str, ...] = ("single", "mean", "median", "adaptive", "adaptive-scaled", "rs-temporal")
 ARRAY_RULES: tuple[str, ...] = RULES[:-1]  # the rules fuse_depth handles; rs-temporal needs frames
 RS_TEMPORAL_RULE = "rs-temporal"
 
-# D435 stereo defaults at 640x480 (shared depth-camera notes, section 3.1).
-DEFAULT_SUBPIXEL_PX = 0.08
-DEFAULT_BASELINE_M = 0.05
-DEFAULT_FOCAL_PX = 383.0
+# D435 stereo defaults at 640x480 (perception.d435; shared depth-camera notes, section 3.1).
+DEFAULT_SUBPIXEL_PX = d435.SUBPIXEL_PX
+DEFAULT_BASELINE_M = d435.BASELINE_M
+DEFAULT_FOCAL_PX = d435.DEPTH_FOCAL_PX
 
 
 class FusionError(ConfigError):

@@ -38,6 +38,7 @@ from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
+from perception import d435
 from perception.deproject import Intrinsics, deproject, project
 from perception.detector import NUM_KEYPOINTS, Detection, Detector
 from perception.fusion import (ESTIMATOR_NAMES, RS_TEMPORAL_RULE, RULES, FusionError, fuse_depth,
@@ -119,11 +120,11 @@ class CameraModel:
     """What localization needs of the camera: colour intrinsics, depth scale and the stereo noise parameters."""
 
     intrinsics: Intrinsics
-    depth_scale_m: float = 0.001
-    depth_focal_px: float = 383.0  # the depth imager's focal length (noise model, rs-temporal delta)
-    baseline_m: float = 0.05
-    subpixel_px: float = 0.08
-    fps: float = 90.0
+    depth_scale_m: float = d435.DEPTH_UNITS_M
+    depth_focal_px: float = d435.DEPTH_FOCAL_PX  # the depth imager's focal length (noise model, rs-temporal delta)
+    baseline_m: float = d435.BASELINE_M
+    subpixel_px: float = d435.SUBPIXEL_PX
+    fps: float = float(d435.FPS)
 
     @classmethod
     def from_json(cls, camera: Mapping[str, Any]) -> "CameraModel":

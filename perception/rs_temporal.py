@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from perception import d435
 from perception.checks import Checked, Maybe, Number, fraction, integer, positive, spec
 from perception.deproject import Intrinsics
 from perception.depth_sampling import sample_depth
@@ -46,9 +47,9 @@ class RsTemporalConfig(Checked):
     delta_32nd_px: float = spec(20.0, Number(1.0, 100.0), "filter_smooth_delta, in disparity steps of 1/32 px")
     persistence: int = spec(3, integer(0, 8), "holes_fill: 0 off, 1 valid 8/8, 2 two of last 3, 3 two of last 4, "
                                               "... 8 always")
-    depth_units_m: float = spec(0.001, positive("m"), "metres per depth unit")
-    baseline_mm: float = spec(50.0, positive("mm"), "stereo baseline")
-    fps: int = spec(90, integer(1, 1000), "frame rate")
+    depth_units_m: float = spec(d435.DEPTH_UNITS_M, positive("m"), "metres per depth unit")
+    baseline_mm: float = spec(d435.BASELINE_M * 1000.0, positive("mm"), "stereo baseline")
+    fps: int = spec(d435.FPS, integer(1, 1000), "frame rate")
     # Focal length the disparity transform uses: the depth imager's (camera.json depth_focal_px), since a
     # D435 filters before aligning to colour. None = the frames' own fx. It sets what delta means in depth.
     disparity_focal_px: float | None = spec(None, Maybe(positive("px")), "focal length of the disparity transform")

@@ -13,16 +13,13 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from perception import d435
 from perception.deproject import Intrinsics
 from sim import validate as V
 from sim.errors import ConfigError
 
-# Per resolution: colour intrinsics (fx, fy, ppx, ppy) as reported by D435i units, depth-imager
-# focal length in pixels at the same resolution, and min-Z (datasheet, default disparity shift).
-D435I_MODES = {
-    "640x480": {"fx": 606.5, "fy": 606.1, "ppx": 321.2, "ppy": 240.7, "depth_focal_px": 383.0, "min_z_m": 0.175},
-    "848x480": {"fx": 608.4, "fy": 608.0, "ppx": 425.3, "ppy": 240.4, "depth_focal_px": 425.0, "min_z_m": 0.195},
-}
+# Per resolution: colour intrinsics, depth-imager focal length and min-Z (perception.d435, the one place).
+D435I_MODES = d435.MODES
 
 
 @dataclass(frozen=True)
@@ -32,8 +29,8 @@ class CameraConfig:
     resolution: str = "640x480"
     fps: float = 90.0
     noise: str = "d435"  # or "ideal" for noise-free depth (controls)
-    subpixel_px: float = 0.08  # stereo matcher subpixel RMS (Intel's s)
-    baseline_m: float = 0.050
+    subpixel_px: float = d435.SUBPIXEL_PX  # stereo matcher subpixel RMS (Intel's s)
+    baseline_m: float = d435.BASELINE_M
     max_z_m: float = 6.0
     noise_correlation_px: float = 1.5  # std of the Gaussian blur that correlates disparity noise
     correlated_fraction: float = 0.8  # share of disparity-noise variance that is spatially correlated
@@ -44,7 +41,7 @@ class CameraConfig:
     edge_fatten_probability: float = 0.5  # background-side band pixel takes the foreground depth
     edge_flying_probability: float = 0.25  # ... or a value between the two (else a hole)
     edge_foreground_hole_probability: float = 0.1
-    depth_units_m: float = 0.001
+    depth_units_m: float = d435.DEPTH_UNITS_M
 
     def __post_init__(self) -> None:
         if self.resolution not in D435I_MODES:
@@ -92,7 +89,7 @@ class CameraIntrinsics(Intrinsics):
     """The simulated colour camera: perception's one camera model (RealSense field names, pixel centres at
     integer coordinates) with the simulator's constructor, K, field of view and camera.json writer."""
 
-    model: str = "inverse_brown_conrady"  # what the D435i's colour stream reports
+    model: str = d435.COLOR_DISTORTION_MODEL  # what the D435i's colour stream reports
 
     @classmethod
     def from_config(cls, cfg: CameraConfig) -> "CameraIntrinsics":
