@@ -30,7 +30,7 @@ from sim.depth_noise import D435DepthNoise
 from sim.config_dict import config_from_dict
 from sim.errors import ConfigError, SimulationError
 from sim.ground_truth import shoot_boxes, union_with_keypoints, visibility
-from sim.tree import TreeConfig, frame_from_z, generate_layout
+from sim.tree import RowConfig, TreeConfig, frame_from_z, generate_layout, place_layout
 from sim.tree_builder import TREE_CONAFFINITY, TREE_CONTYPE, ChainModes, TreeHandles, add_tree, finalize_tree
 from sim.wind import WindConfig, WindField, cross, drag_forces
 
@@ -50,12 +50,17 @@ class SceneConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     arm: ArmConfig = field(default_factory=ArmConfig)
     lighting: LightingConfig = field(default_factory=LightingConfig)
+    row: RowConfig = field(default_factory=RowConfig)  # one tree, or a row of them (the arm faces the first)
     timestep_s: float = 0.002
     background: bool = True
 
     def __post_init__(self) -> None:
         V.non_negative_int("seed", self.seed)
         V.in_range("timestep_s", self.timestep_s, 1e-4, 0.005)
+        if self.row.count > 1 and self.row.spacing_m < 2 * self.tree.canopy_radius_m:
+            raise ConfigError("row.spacing_m", self.row.spacing_m,
+                              f"is less than two canopy radii ({2 * self.tree.canopy_radius_m:g} m): the trees would grow "
+                              "into each other")
         # The trunk stands at the origin; an arm (reach about 1 m) farther out than this never meets the canopy.
         reach = self.tree.canopy_radius_m + MAX_ARM_GAP_M
         if math.hypot(self.arm.base_pos_m[0], self.arm.base_pos_m[1]) > reach:
@@ -173,7 +178,8 @@ class Scene:
         self._check_time_step = check_time_step
         cfg = self.config
         self.intrinsics = CameraIntrinsics.from_config(cfg.camera)
-        self.layout = generate_layout(cfg.tree)
+        self.layouts = self._row_layouts()
+        self.layout = self.layouts[0]  # the tree the arm faces
         self.spec, self.handles, self.lighting = self._build_spec()
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
@@ -217,7 +223,13 @@ class Scene:
         # A free-flying copy of the D435i colour camera (datasets, overviews), moved with `place_free_camera`.
         fc = wb.add_body(name="free_cam_body", mocap=True, pos=[2.5, 0, 1.7])
         fc.add_camera(name=FREE_CAMERA, fovy=self.intrinsics.fovy_deg)
-        handles = add_tree(spec, self.layout, materials)
+        handles = add_tree(spec, self.layouts[0], materials)
+        for k, layout in enumerate(self.layouts[1:], start=1):  # the rest of the row: names start with tree<k>_
+            more = add_tree(spec, layout, materials, prefix=f"tree{k}_")
+            handles.shoots += more.shoots
+            handles.drag += more.drag
+            handles.joints += more.joints
+            handles.tree_geoms += more.tree_geoms
         add_arm(spec, cfg.arm, self.intrinsics.fovy_deg)
         configure_mujoco_camera(spec.camera(CAMERA_NAME), self.intrinsics)
         configure_mujoco_camera(spec.camera(FREE_CAMERA), self.intrinsics)
@@ -226,11 +238,28 @@ class Scene:
             check_time_step(cfg, self.tree_modes)
         return spec, handles, lighting
 
+    def _row_layouts(self) -> list:
+        """The first tree as generated, then the rest of the row moved to their trunks, shoots numbered on."""
+        cfg = self.config
+        row, offsets = cfg.row, cfg.row.offsets_m()
+        layouts = [generate_layout(dataclasses.replace(cfg.tree, seed=row.tree_seed(cfg.tree, 0)))]
+        for k in range(1, row.count):
+            layout = generate_layout(dataclasses.replace(cfg.tree, seed=row.tree_seed(cfg.tree, k)))
+            layouts.append(place_layout(layout, offsets[k], sum(len(lt.twigs) for lt in layouts)))
+        return layouts
+
+    def station_base_pos_m(self, tree: int) -> np.ndarray:
+        """Where the arm's base would stand to face tree `tree` as it faces the first (what a moving base needs)."""
+        if not 0 <= tree < self.config.row.count:
+            raise ConfigError("tree", tree, f"must be in [0, {self.config.row.count - 1}]")
+        return np.asarray(self.config.arm.base_pos_m, float) + self.config.row.offsets_m()[tree]
+
     def _index(self) -> None:
         """Id lookups for sites, geoms, drag elements and arm joints."""
         m = self.model
         name2id = lambda t, n: mujoco.mj_name2id(m, t, n)  # noqa: E731
         self.shoot_ids = np.array([h.id for h in self.handles.shoots])
+        self.shoot_tree = np.concatenate([np.full(len(lt.twigs), k) for k, lt in enumerate(self.layouts)])
         self.site_ids = np.array([[name2id(mujoco.mjtObj.mjOBJ_SITE, s) for s in h.sites] for h in self.handles.shoots])
         self.geom_shoot = np.full(m.ngeom, -1, dtype=np.int32)
         for i, h in enumerate(self.handles.shoots):

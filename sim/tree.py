@@ -8,7 +8,7 @@ twigs as chains of capsule segments, mature leaves on the twigs, and at each twi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -77,6 +77,34 @@ class TreeConfig:
         V.non_negative_int("tree.n_static_twigs", self.n_static_twigs)
         V.positive("tree.leaf_areal_density_kgm2", self.leaf_areal_density_kgm2)
         V.positive("tree.leaf_thickness_m", self.leaf_thickness_m)
+
+
+@dataclass(frozen=True)
+class RowConfig:
+    """A row of trees: tree k stands k * spacing_m from the first (whose trunk is at the origin) along the azimuth
+    direction_deg, each generated from TreeConfig with its own seed (seeds, or tree.seed + k when empty)."""
+
+    count: int = 1
+    spacing_m: float = 3.0
+    direction_deg: float = 90.0  # the row runs along +y: across the arm's view of the first tree
+    seeds: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        V.positive_int("row.count", self.count)
+        V.positive("row.spacing_m", self.spacing_m)
+        V.finite("row.direction_deg", self.direction_deg)
+        if self.seeds and len(self.seeds) != self.count:
+            raise ConfigError("row.seeds", self.seeds, f"must hold one seed per tree (row.count = {self.count}) or none")
+        for i, seed in enumerate(self.seeds):
+            V.non_negative_int(f"row.seeds[{i}]", seed)
+
+    def offsets_m(self) -> np.ndarray:
+        """(count, 3) trunk positions."""
+        th = math.radians(self.direction_deg)
+        return np.outer(np.arange(self.count) * self.spacing_m, [math.cos(th), math.sin(th), 0.0])
+
+    def tree_seed(self, tree: TreeConfig, k: int) -> int:
+        return int(self.seeds[k]) if self.seeds else tree.seed + k
 
 
 @dataclass(frozen=True)
@@ -304,3 +332,18 @@ def generate_layout(cfg: TreeConfig) -> TreeLayout:
     fill_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0xF111]))  # shoots unaffected by the fill
     branches, static_leaves = _static_twigs(fill_rng, cfg, trunk_top, scaffold_ends)
     return TreeLayout(config=cfg, rigid=tuple(rigid + branches), twigs=tuple(twigs), static_leaves=tuple(static_leaves))
+
+
+def place_layout(layout: TreeLayout, offset_m: np.ndarray, first_shoot_id: int) -> TreeLayout:
+    """The same tree moved by offset_m, its shoots numbered from first_shoot_id (for a row of trees)."""
+    o = np.asarray(offset_m, float)
+
+    def leaf(lf: LeafSpec) -> LeafSpec:
+        return replace(lf, node=lf.node + o)
+
+    twigs = tuple(replace(tw, points=tw.points + o, leaves=tuple((seg, leaf(lf)) for seg, lf in tw.leaves),
+                          shoot=replace(tw.shoot, id=tw.shoot.id + first_shoot_id, base=tw.shoot.base + o,
+                                        leaves=tuple(leaf(lf) for lf in tw.shoot.leaves)))
+                  for tw in layout.twigs)
+    return replace(layout, rigid=tuple(replace(b, p0=b.p0 + o, p1=b.p1 + o) for b in layout.rigid), twigs=twigs,
+                   static_leaves=tuple(leaf(lf) for lf in layout.static_leaves))

@@ -70,8 +70,9 @@ def _quat(R: np.ndarray) -> list[float]:
 class _Builder:
     """Stateful helper that adds the tree and records handles."""
 
-    def __init__(self, spec: mujoco.MjSpec, layout: TreeLayout | None, materials: dict[str, list[str]]) -> None:
-        self.spec, self.layout, self.mat = spec, layout, materials
+    def __init__(self, spec: mujoco.MjSpec, layout: TreeLayout | None, materials: dict[str, list[str]],
+                 prefix: str = "") -> None:
+        self.spec, self.layout, self.mat, self.prefix = spec, layout, materials, prefix
         self.cfg = layout.config if layout is not None else None
         self.handles = TreeHandles(shoots=[], drag=[], joints=[], tree_geoms=[])
 
@@ -117,12 +118,13 @@ class _Builder:
 
     def build(self) -> TreeHandles:
         wb = self.spec.worldbody
-        static = wb.add_body(name="tree")
+        p = self.prefix
+        static = wb.add_body(name=f"{p}tree")
         for i, br in enumerate(self.layout.rigid):
-            self.geom(static, f"scaffold{i}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            self.geom(static, f"{p}scaffold{i}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                       fromto=np.r_[br.p0, br.p1].tolist(), size=[br.radius_m, 0, 0], material="mat_bark")
         for q, leaf in enumerate(self.layout.static_leaves):
-            self.leaf(static, f"fill_leaf{q}", leaf, np.zeros(3), np.eye(3), self.mat["mature"][q % len(self.mat["mature"])],
+            self.leaf(static, f"{p}fill_leaf{q}", leaf, np.zeros(3), np.eye(3), self.mat["mature"][q % len(self.mat["mature"])],
                       drag=False)
         for t, twig in enumerate(self.layout.twigs):
             self.twig(t, twig)
@@ -151,11 +153,11 @@ class _Builder:
 
     def twig(self, t: int, twig) -> None:
         cfg = self.cfg
-        bodies = self.chain(f"twig{t}", twig.points, twig.radii_m, twig.node_radii_m, cfg.wood_youngs_modulus_pa,
+        bodies = self.chain(f"{self.prefix}twig{t}", twig.points, twig.radii_m, twig.node_radii_m, cfg.wood_youngs_modulus_pa,
                             cfg.wood_density_kgm3, "mat_twig")
         for q, (seg, leaf) in enumerate(twig.leaves):
             body, p, R = bodies[seg]
-            self.leaf(body, f"twig{t}_leaf{q}", leaf, p, R, self.mat["mature"][(t + q) % len(self.mat["mature"])])
+            self.leaf(body, f"{self.prefix}twig{t}_leaf{q}", leaf, p, R, self.mat["mature"][(t + q) % len(self.mat["mature"])])
         body, p, R = bodies[-1]
         self.shoot(body, p, R, twig.shoot)
 
@@ -210,9 +212,9 @@ class _Builder:
         self.handles.shoots.append(hs)
 
 
-def add_tree(spec: mujoco.MjSpec, layout: TreeLayout, materials: dict[str, list[str]]) -> TreeHandles:
-    """Add the whole tree under spec.worldbody."""
-    return _Builder(spec, layout, materials).build()
+def add_tree(spec: mujoco.MjSpec, layout: TreeLayout, materials: dict[str, list[str]], prefix: str = "") -> TreeHandles:
+    """Add the whole tree under spec.worldbody; its names start with prefix (shoot names carry their ids)."""
+    return _Builder(spec, layout, materials, prefix).build()
 
 
 def add_cantilever(spec: mujoco.MjSpec, youngs_modulus_pa: float, radius_m: float, length_m: float,
