@@ -39,6 +39,7 @@ class ControllerConfig:
     max_joint_speed_rad_s: float = 3.0  # peak speed of a joint-space transfer (the UR5e's joints: pi rad/s)
     min_move_s: float = 0.1
     approach_speed_m_s: float = 0.5  # peak cutter speed along an approach (the UR5e's tool: 1 m/s)
+    retreat_speed_m_s: float = 1.0  # peak cutter speed backing out after a cut (the UR5e tool limit)
     ik_iters_per_tick: int = 3
     settle_speed_rad_s: float = 0.02  # settled: every joint slower than this ...
     settle_error_rad: float = 1e-3  # ... and this close to its command
@@ -46,7 +47,7 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         V.in_range("controller.control_hz", self.control_hz, 1.0, 1000.0)
-        for f in ("max_joint_speed_rad_s", "min_move_s", "approach_speed_m_s", "settle_speed_rad_s",
+        for f in ("max_joint_speed_rad_s", "min_move_s", "approach_speed_m_s", "retreat_speed_m_s", "settle_speed_rad_s",
                   "settle_error_rad"):
             V.positive(f"controller.{f}", getattr(self, f))
         V.non_negative("controller.settle_max_s", self.settle_max_s)
@@ -109,7 +110,7 @@ class ArmController:
         self.kv_over_kp = -scene.model.actuator_biasprm[act, 2] / scene.model.actuator_gainprm[act, 0]
         self.ctrl_range = scene.model.actuator_ctrlrange[act].copy()
         self.contact_events = 0
-        self.contact_log: list[tuple[str, int, int]] = []  # (phase, geom, geom) of every contact event
+        self.contact_log: list[tuple[str, int, int]] = []  # ("phase:motion", geom, geom) of every contact event
         self._pairs: set[tuple[int, int]] = set()
         self.ignore_geoms = np.zeros(scene.model.ngeom, dtype=bool)  # e.g. the target shoot the blades must touch
         # Simulated seconds per "phase:motion" (the cycle-time budget); the episode sets `phase` to its state.
@@ -152,7 +153,8 @@ class ArmController:
                 new = pairs - self._pairs
                 if new:
                     self.contact_events += len(new)
-                    self.contact_log.extend((self.phase, a, b) for a, b in sorted(new))
+                    where = self.budget._stack[-1][0] if self.budget._stack else self.phase
+                    self.contact_log.extend((where, a, b) for a, b in sorted(new))
                 self._pairs = pairs
 
     def tick(self, q_target: np.ndarray, qdot_target: np.ndarray | None = None) -> None:

@@ -30,12 +30,13 @@ import enum
 from dataclasses import dataclass, field
 from typing import Callable
 
+import mujoco
 import numpy as np
 
 from harvest.controller import ArmController, ControllerConfig
 from harvest.detectors import build_detector, resolve_detector
 from harvest.ik import ArmIK, Capsule, IKConfig, approach_axis, segment_point_distance
-from harvest.survey import Candidate, merge_candidates
+from harvest.survey import Candidate, ShootLimits, implausible_shoot, merge_candidates
 from harvest.timing import StageTimer
 from perception.deproject import Intrinsics
 from perception.pipeline import (CameraModel, Localization, LocalizeConfig, Status, TargetLocalizer,
@@ -83,10 +84,14 @@ class EpisodeConfig:
     # observed from there, the camera sees the pick point at about 0.22 m (beyond the D435i's 0.175 m minimum)
     observe: str = "precut"  # "precut": the N frames come from the pre-cut pose (no transfer between observing
     # and approaching); "standoff": a camera pose `standoff_m` away first, then a transfer to the pre-cut pose
-    retreat_m: float = 0.03  # back out this far along the approach after the cut
+    retreat_m: float = 0.12  # back out this far along the approach after the cut (the way it came in, clear of
+    # the neighbours; the next transfer then starts outside the canopy)
     cut_tolerance_m: float = 0.01
     localization_tolerance_m: float = 0.01
-    min_score: float = 0.3
+    min_score: float = 0.3  # survey candidates below this detector score are never targets
+    shoot_check: bool = False  # True: a fused candidate whose 3-D size is not a tea shoot's is not cut (no attempt
+    # spent); off by default: at the pre-cut view a true shoot's fused leaf3 node can be centimetres off in depth
+    shoot_limits: ShootLimits = field(default_factory=ShootLimits)
     survey_points_m: tuple[tuple[float, float, float], ...] = DEFAULT_SURVEY_POINTS_M
     survey_standoff_m: float = 0.55
     obstacle_radius_m: float = 0.35  # branch copies within this distance of the target enter the IK
@@ -153,6 +158,8 @@ class TargetResult:
     cut_success: bool = False
     cycle_time_s: float = float("nan")
     contacts: int = 0
+    rejected: bool = False  # the 3-D check refused it: no attempt spent (not a target unless it was a shoot)
+    contact_events: list[str] = field(default_factory=list)  # "state:motion:geom/geom" of each, up to the cut
     note: str = ""
 
 
@@ -163,6 +170,7 @@ class EpisodeResult:
     in_scope: int  # shoots whose pick point the survey views saw (ground truth) and the arm can reach
     survey_detected: int  # of those, detected in the survey
     unreachable: int  # candidates dropped as unreachable
+    rejected: int  # candidates the 3-D shoot check refused (not cut)
     contacts: int  # arm-tree contact events before cuts (target shoot's own geoms excluded)
     sim_s: float
     wall_s: float
@@ -236,6 +244,9 @@ class Episode:
     # ------------------------------------------------------------------ helpers
     def _on_tick(self) -> None:
         self.recorder.tick(self.scene)
+
+    def _geom_name(self, g: int) -> str:
+        return mujoco.mj_id2name(self.scene.model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) or f"geom{g}"
 
     def _set_state(self, state: State, **info) -> None:
         self.state = state
@@ -434,9 +445,14 @@ class Episode:
         sc = self.scene
         t_start = sc.time
         contacts0 = self.controller.contact_events
+        log0 = len(self.controller.contact_log)
         gate_m = self.reacquire_gate_m()
         servo = cfg.approach == "servo"
         at_precut = cfg.observe == "precut"
+        # Contacts with the target shoot itself (its leaves against the blades) are not arm-tree contacts; which
+        # shoot the candidate is comes from the scorer (the detector's id, else the nearest true pick point).
+        g0 = self._gt_index(cand.shoot_id_hint, cand.pick_world)
+        self.controller.ignore_geoms[:] = (sc.geom_shoot == g0) if g0 is not None else False
         self._set_state(State.OBSERVE)
         frames = self.observe(plan["q_pre"] if at_precut else plan["q_obs"])
         self._set_state(State.LOCALIZE)
@@ -467,6 +483,7 @@ class Episode:
         def stop(note: str) -> TargetResult:
             res.note = note if gi is not None or not loc.detected else f"{note}; not a shoot"
             res.cycle_time_s = sc.time - t_start
+            self.controller.ignore_geoms[:] = False
             return res
 
         if not loc.detected:
@@ -478,13 +495,16 @@ class Episode:
         shift = pick - cand.pick_world
         if np.linalg.norm(shift - np.dot(shift, view) * view) > gate_m:
             return stop("gate miss: the fused pick point left the re-acquisition gate")
+        why = implausible_shoot(loc.keypoints_world, cfg.shoot_limits) if cfg.shoot_check else ""
+        if why:
+            res.rejected = True
+            return stop(f"not cut, not a tea shoot by its 3-D size ({why})")
         stem = loc.keypoints_world[PICK_INDEX - 1] - pick
         stem = stem if np.isfinite(stem).all() and np.linalg.norm(stem) > 1e-4 else None
         plan = self._plan(pick, stem, standoff=False) or self._plan(pick, None, standoff=False)
         if plan is None:
             return stop(self._unreachable_note(gt))
-        if gi is not None:
-            self.controller.ignore_geoms[:] = sc.geom_shoot == gi
+        self.controller.ignore_geoms[:] = (sc.geom_shoot == gi) if gi is not None else False
         self._set_state(State.PRECUT)
         if not at_precut:  # observed from the standoff pose: transfer to the pre-cut pose
             self.controller.move_joints(plan["q_pre"])
@@ -502,6 +522,8 @@ class Episode:
         self._set_state(State.CUT)
         res.cut_attempted = True
         res.contacts = self.controller.contact_events - contacts0
+        res.contact_events = [f"{phase}:{self._geom_name(a)}/{self._geom_name(b)}"
+                              for phase, a, b in self.controller.contact_log[log0:]]
         if gi is not None:
             res.cut_error_mm = float(np.linalg.norm(self.controller.cutter_pos() - sc.keypoints_world()[gi, PICK_INDEX])
                                      * 1000)
@@ -515,7 +537,8 @@ class Episode:
             sc.remove_shoot(gi)
         self._set_state(State.RETREAT)
         if cfg.retreat_m > 0:
-            self.controller.move_linear(pick - cfg.retreat_m * plan["axis"], plan["axis"], up=plan["up"])
+            self.controller.move_linear(pick - cfg.retreat_m * plan["axis"], plan["axis"],
+                                        cfg.controller.retreat_speed_m_s, up=plan["up"])
         self.controller.ignore_geoms[:] = False
         res.cycle_time_s = sc.time - t_start
         return res
@@ -528,15 +551,23 @@ class Episode:
         self._set_state(State.SURVEY)
         cands = self.survey()
         results: list[TargetResult] = []
-        while len(results) < cfg.targets and self.scene.time < cfg.time_budget_s:
-            self._set_state(State.SELECT, attempted=len(results), candidates=len(cands))
+        attempts = 0
+        self.rejected = 0
+        while attempts < cfg.targets and self.scene.time < cfg.time_budget_s:
+            self._set_state(State.SELECT, attempted=attempts, candidates=len(cands))
             chosen = self.select(cands)
             if chosen is None:
                 break
-            results.append(self.attempt(*chosen))
-            r = results[-1]
+            r = self.attempt(*chosen)
+            if r.rejected:  # the 3-D check spent no attempt; a refused true shoot still counts as a lost target
+                self.rejected += 1
+                if r.shoot_id is None:
+                    continue
+            else:
+                attempts += 1
+            results.append(r)
             self.progress("target", {"shoot_id": r.shoot_id, "pick_error_mm": r.pick_error_mm,
-                                     "cut_success": r.cut_success, "attempted": len(results)})
+                                     "cut_success": r.cut_success, "attempted": attempts})
         # Shoots in scope that the survey never detected count as targets the robot missed.
         for sid in self.in_scope:
             if sid not in self.survey_hits and sid not in {r.shoot_id for r in results}:
@@ -549,7 +580,7 @@ class Episode:
             self.rs_filter.close()
         in_scope = len(self.in_scope)
         detected = sum(1 for s in self.in_scope if s in self.survey_hits)
-        return EpisodeResult(cfg, results, in_scope, detected, self.unreachable,
+        return EpisodeResult(cfg, results, in_scope, detected, self.unreachable, self.rejected,
                              sum(r.contacts for r in results), self.scene.time, self.timer.wall_s(),
                              self.timer.split(), dict(self.controller.budget.seconds))
 

@@ -58,6 +58,7 @@ def target_entry(t) -> dict:
                 "success": bool(t.cut_success)},
         "cycle_time_s": _num(t.cycle_time_s, 4),
         "arm_tree_contacts": int(t.contacts),
+        "arm_tree_contact_events": list(t.contact_events),
         "note": t.note,
     }
 
@@ -68,6 +69,7 @@ def build_report(result, version: str) -> dict:
     metrics = episode_metrics(result.targets, cfg.localization_tolerance_m * 1000, result.contacts)
     metrics["in_scope_shoots"] = result.in_scope
     metrics["unreachable_candidates"] = result.unreachable
+    metrics["rejected_candidates"] = result.rejected
     return {
         "teasim_version": version,
         "seed": int(cfg.scene.seed),

@@ -12,9 +12,40 @@ from dataclasses import dataclass
 import numpy as np
 
 from perception.detector import Detection
-from sim.keypoints import PICK_INDEX
+from sim import validate as V
+from sim.keypoints import KEYPOINT_NAMES, PICK_INDEX
 
 LEAF3_NODE = PICK_INDEX - 1  # keypoint above the pick point along the stem
+LEAF2_NODE = KEYPOINT_NAMES.index("leaf2_node")
+BUD_TIP = KEYPOINT_NAMES.index("bud_tip")
+
+
+@dataclass(frozen=True)
+class ShootLimits:
+    """What the fused keypoints of a tea shoot look like in 3-D (m), wide around the one-bud-three-leaves
+    geometry (pick point 10-20 mm below the leaf3 node, 18-26 mm between the leaf3 and leaf2 nodes,
+    about 65-95 mm from the pick point to the bud tip); a candidate outside them is not cut."""
+
+    stem_m: tuple[float, float] = (0.004, 0.040)  # pick point - leaf3 node
+    internode_m: tuple[float, float] = (0.006, 0.060)  # leaf3 node - leaf2 node
+    length_m: tuple[float, float] = (0.025, 0.200)  # pick point - bud tip
+
+    def __post_init__(self) -> None:
+        for f in ("stem_m", "internode_m", "length_m"):
+            V.ordered_pair(f"shoot_limits.{f}", getattr(self, f), 0.0, 1.0)
+
+
+def implausible_shoot(keypoints_world: np.ndarray, limits: ShootLimits = ShootLimits()) -> str:
+    """Why fused world keypoints (8, 3) are not a tea shoot ("" when every measurable distance is in its
+    range; a distance with an unknown end is not checked)."""
+    kp = np.asarray(keypoints_world, float)
+    for name, (a, b), (lo, hi) in (("stem", (PICK_INDEX, LEAF3_NODE), limits.stem_m),
+                                   ("internode", (LEAF3_NODE, LEAF2_NODE), limits.internode_m),
+                                   ("length", (PICK_INDEX, BUD_TIP), limits.length_m)):
+        d = float(np.linalg.norm(kp[a] - kp[b]))
+        if np.isfinite(d) and not lo <= d <= hi:
+            return f"{name} {d * 1000:.0f} mm, a tea shoot's is {lo * 1000:.0f}-{hi * 1000:.0f} mm"
+    return ""
 
 
 @dataclass(eq=False)
