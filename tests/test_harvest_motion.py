@@ -48,3 +48,10 @@ def test_stage_timer_on_a_simulated_clock_charges_the_innermost_stage():
     assert list(per) == ["observe:transfer", "approach:linear", "observe:settle"]
     assert per["approach:linear"] == pytest.approx(0.15)
     assert budget_per_cycle({"a": 1.0}, 0) == {}
+
+
+def test_episode_refuses_an_unknown_observation_pose_naming_the_flag(tmp_path, capsys):
+    from harvest.cli import main
+
+    assert main(["episode", "--observe", "halfway", "--detector", "oracle", "--out", str(tmp_path)]) == 2
+    assert "--observe" in capsys.readouterr().err

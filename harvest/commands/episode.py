@@ -25,12 +25,16 @@ FLAGS_HELP = {
               "is the paper's depth rule)",
     "targets": "K, number of shoots to attempt before the episode ends (default 10)",
     "time_budget_s": "simulated seconds after which no new target is started (default 120)",
-    "standoff_m": "camera distance to the shoot at the observation pose in metres (default 0.35)",
+    "standoff_m": "camera distance to the shoot at the standoff observation pose in metres (--observe standoff, "
+                  "and the fallback view when the pre-cut view misses the pick point; default 0.35)",
+    "observe": "precut (default: the N frames are taken from the pre-cut pose 12 cm before the pick point, no "
+               "transfer between observing and approaching) or standoff (a camera pose --standoff-m away first, "
+               "then a transfer to the pre-cut pose: the cycle before issue 11)",
     "tolerance_m": "cut and localization tolerance: cutter (or fused pick point) within this many metres of "
                    "the true pick point (default 0.01)",
-    "approach": "open-loop (default: fuse at the observation pose, move to the pre-cut pose, approach blind) or "
-                "servo (observe from the pre-cut pose, keep the wrist camera in the loop through the approach and "
-                "cut when the predicted pick point is in the blade window)",
+    "approach": "open-loop (default: approach the point fused at the observation and cut) or servo (keep the "
+                "wrist camera in the loop while the pick point is beyond its minimum range, re-aim at the pick point "
+                "predicted at the cut and cut when it is in the blade window)",
     "out": "output folder for report.json and episode.rrd (default runs/episode)",
     "no_rrd": "do not write episode.rrd",
     "overwrite": "replace the report.json / episode.rrd of an earlier run in --out (only once the new run is complete)",
@@ -59,6 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--standoff-m", type=float, default=0.35, metavar="M", help=FLAGS_HELP["standoff_m"])
     p.add_argument("--tolerance-m", type=float, default=0.01, metavar="M", help=FLAGS_HELP["tolerance_m"])
     p.add_argument("--approach", default="open-loop", help=FLAGS_HELP["approach"])
+    p.add_argument("--observe", default="precut", help=FLAGS_HELP["observe"])
     p.add_argument("--out", type=Path, default=Path("runs/episode"), help=FLAGS_HELP["out"])
     p.add_argument("--no-rrd", action="store_true", help=FLAGS_HELP["no_rrd"])
     p.add_argument("--overwrite", action="store_true", help=FLAGS_HELP["overwrite"])
@@ -69,7 +74,7 @@ def build_episode_config(args: argparse.Namespace):
     """EpisodeConfig from the flags; every bad value raises ConfigError naming its flag, before any simulation."""
     from harvest.commands.scene import build_config
     from harvest.detectors import resolve_detector
-    from harvest.episode import APPROACHES, EpisodeConfig
+    from harvest.episode import APPROACHES, OBSERVE_POSES, EpisodeConfig
     from perception.pipeline import PIPELINE_RULES as RULES
     from perception.pipeline import LocalizeConfig
 
@@ -82,6 +87,8 @@ def build_episode_config(args: argparse.Namespace):
         raise ConfigError("--threshold-m", args.threshold_m, "must be a finite number >= 0 (metres)")
     if args.approach not in APPROACHES:
         raise ConfigError("--approach", args.approach, f"choose one of {', '.join(APPROACHES)}")
+    if args.observe not in OBSERVE_POSES:
+        raise ConfigError("--observe", args.observe, f"choose one of {', '.join(OBSERVE_POSES)}")
     if args.targets < 1:
         raise ConfigError("--targets", args.targets, "K must be an integer >= 1")
     for flag, value in (("--time-budget-s", args.time_budget_s), ("--standoff-m", args.standoff_m),
@@ -100,7 +107,7 @@ def build_episode_config(args: argparse.Namespace):
     return EpisodeConfig(scene=scene, detector=detector, localization=loc, targets=args.targets,
                          time_budget_s=args.time_budget_s, standoff_m=args.standoff_m,
                          cut_tolerance_m=args.tolerance_m, localization_tolerance_m=args.tolerance_m,
-                         approach=args.approach)
+                         approach=args.approach, observe=args.observe)
 
 
 def summary_table(report: dict) -> str:
