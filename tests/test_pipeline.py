@@ -9,7 +9,8 @@ import pytest
 from perception.deproject import Intrinsics
 from perception.pipeline import (DEFAULT_STEM_KEYPOINTS, DEFAULT_STEM_PAIRS, CameraModel, LocalizeConfig,
                                  LocalizeError, Status, fuse_window, kalman_fuse, nearest_cluster,
-                                 predict_position, sample_frames, stem_length_plausible, deproject_to_axis)
+                                 predict_position, predict_reverting, sample_frames, stem_length_plausible,
+                                 deproject_to_axis)
 from sim.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PICK_INDEX
 
 INTR = Intrinsics(width=64, height=48, fx=600.0, fy=600.0, ppx=31.5, ppy=23.5, model="none", coeffs=(0.0,) * 5)
@@ -169,3 +170,22 @@ def test_the_episode_and_the_sweep_give_the_same_fused_point_for_the_same_frames
     assert loc.detected and loc.detection.shoot_id == swept.shoot_ids[target]
     assert np.isfinite(loc.keypoints_world[PICK_INDEX]).all()
     np.testing.assert_allclose(loc.keypoints_world, swept.estimate_world[target], atol=1e-12, equal_nan=True)
+
+
+def test_predict_reverting_decays_the_last_deviation_towards_the_window_mean():
+    p, m = np.array([[0.010, 0.0, 0.35]]), np.array([[0.0, 0.0, 0.35]])
+    np.testing.assert_allclose(predict_reverting(p, m, 0.0, 0.05), p)  # no time left: the last fused point
+    np.testing.assert_allclose(predict_reverting(p, m, 0.05, 0.05), m + np.exp(-1.0) * (p - m))
+    np.testing.assert_allclose(predict_reverting(p, m, 0.3, 0.0), m)  # time constant 0: the mean
+    with pytest.raises(LocalizeError, match="time_constant_s"):
+        predict_reverting(p, m, 0.3, -1.0)
+
+
+def test_the_window_mean_averages_the_accepted_stem_frames_only():
+    n = 10
+    depth, uv, T, t = _window(n, stem_frames={0, 2, 4, 6, 8})
+    cfg = LocalizeConfig(frames=n)
+    fused = fuse_window(uv, np.isfinite(uv).all(axis=-1), sample_frames(depth, uv, CAM, cfg), T, t, CAM, cfg)
+    cam_mean = (fused.window_mean[0, PICK_INDEX] - T[-1, :3, 3]) @ T[-1, :3, :3]
+    assert cam_mean[2] == pytest.approx(0.35 + cfg.stem_radius_m, abs=1e-3)  # background frames never enter
+    assert fused.n_used[0, PICK_INDEX] <= 5
