@@ -23,23 +23,21 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import cv2
 import mujoco
 import numpy as np
 import rerun as rr
 
-from sim.keypoints import KEYPOINT_NAMES, PICK_INDEX, SKELETON
+from perception import d435
+from perception.rrd import (
+    SHOOT_CLASS,
+    annotation_context,
+    log_camera_frame,
+    log_detections,
+    open_recording,
+)
+from sim.keypoints import KEYPOINT_NAMES, PICK_INDEX
 
-SHOOT_CLASS = 1
 ARM_BODIES = ("arm_base", "link1", "link2", "link3", "link4", "link5", "link6", "flange")
-
-
-def annotation_context() -> rr.AnnotationContext:
-    """One class 'shoot' with the 8 named keypoints and the skeleton."""
-    return rr.AnnotationContext([rr.ClassDescription(
-        info=rr.AnnotationInfo(id=SHOOT_CLASS, label="shoot", color=(60, 200, 60)),
-        keypoint_annotations=[rr.AnnotationInfo(id=i, label=n) for i, n in enumerate(KEYPOINT_NAMES)],
-        keypoint_connections=list(SKELETON))])
 
 
 class EpisodeRecorder:
@@ -49,9 +47,7 @@ class EpisodeRecorder:
                  tick_every: int = 1) -> None:
         self.path = Path(path)
         self._partial = self.path.with_name(f".{self.path.name}.partial")
-        self.rec = rr.RecordingStream("teasim", recording_id=recording_id)
-        self.rec.set_log_time_enabled(False)
-        self.rec.save(str(self._partial))  # renamed into place by close(): no half-written episode.rrd
+        self.rec = open_recording(self._partial, recording_id)  # renamed into place by close()
         self.jpeg_quality = jpeg_quality
         self.tick_every = tick_every
         self._ticks = 0
@@ -97,29 +93,11 @@ class EpisodeRecorder:
     # ------------------------------------------------------------------ frames
     def frame(self, frame, intr) -> None:
         self._time(frame.t)
-        T = frame.T_world_camera
-        self.rec.log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-        K = np.array([[intr.fx, 0, intr.ppx], [0, intr.fy, intr.ppy], [0, 0, 1.0]])
-        self.rec.log("world/camera", rr.Pinhole(image_from_camera=K, resolution=[intr.width, intr.height],
-                                                camera_xyz=rr.ViewCoordinates.RDF))
-        ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR),
-                               [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-        self.rec.log("world/camera/rgb", rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"))
-        ok, png = cv2.imencode(".png", frame.depth_z16)
-        self.rec.log("world/camera/depth", rr.EncodedDepthImage(png.tobytes(), media_type="image/png",
-                                                                meter=1000.0))
+        log_camera_frame(self.rec, "world/camera", frame.rgb, frame.depth_z16, intr, d435.DEPTH_UNITS_M, frame.T_world_camera,
+                         self.jpeg_quality)
 
     def detections(self, dets) -> None:
-        if not dets:
-            return
-        kps = np.concatenate([d.keypoints_px for d in dets])
-        ids = np.tile(np.arange(len(KEYPOINT_NAMES)), len(dets))
-        keep = np.isfinite(kps).all(axis=1)
-        self.rec.log("world/camera/detections", rr.Points2D(kps[keep], keypoint_ids=ids[keep],
-                                                            class_ids=SHOOT_CLASS, radii=2.0))
-        self.rec.log("world/camera/boxes", rr.Boxes2D(array=np.array([d.bbox_px for d in dets]),
-                                                      array_format=rr.Box2DFormat.XYXY,
-                                                      labels=[f"{d.score:.2f}" for d in dets]))
+        log_detections(self.rec, "world/camera", dets)
 
     # ------------------------------------------------------------------ localization
     def localization(self, loc, truth_world: np.ndarray, frames) -> None:

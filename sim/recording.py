@@ -16,6 +16,7 @@ import cv2
 from perception.data.atomic import partial_dir, swap_in, write_bytes_atomic
 from perception.recording import Recording  # noqa: F401  (the reader; re-exported)
 from sim.errors import ConfigError
+from sim.frame_source import SimulatorSource, truth_entry
 from sim.keypoints import KEYPOINT_NAMES, SKELETON
 from sim.scene import Frame, Scene
 
@@ -25,13 +26,6 @@ FORMAT_VERSION = 1
 def write_json_atomic(path: Path, data: object) -> None:
     """Write JSON to path atomically (perception.data.atomic.write_bytes_atomic)."""
     write_bytes_atomic(path, json.dumps(data, indent=1).encode())
-
-
-def frame_entry(index: int, frame: Frame) -> dict:
-    """The ground_truth.json entry of one frame."""
-    # The pose at full precision: a rounded rotation is no longer orthonormal (1e-7 off).
-    return {"index": index, "t": round(frame.t, 6), "T_world_camera": frame.T_world_camera.tolist(),
-            "shoots": frame.truth.to_json() if frame.truth is not None else []}
 
 
 def write_frame_images(folder: Path, index: int, frame: Frame) -> None:
@@ -64,26 +58,15 @@ def record(scene: Scene, out: Path, seconds: float, fps: float, overwrite: bool 
     1/fps is not a whole number of timesteps (90 fps at dt = 2 ms alternates 5- and 6-step gaps).
     `save_model=False` skips scene.xml and its textures (faster, for throw-away recordings).
     """
-    if not seconds > 0:
-        raise ConfigError("--seconds", seconds, "must be > 0")
-    if not fps > 0:
-        raise ConfigError("--fps", fps, "must be > 0")
-    dt = scene.model.opt.timestep
-    if fps * dt > 1.0 + 1e-9:
-        raise ConfigError("--fps", fps, f"must be at most the physics rate {1 / dt:.0f} Hz")
-    n_frames = int(round(seconds * fps))
-    frame_step = [int(round(k / (fps * dt))) for k in range(n_frames)]
+    source = SimulatorSource(scene, seconds, fps, with_truth=True)  # the frame schedule and its checks
     tmp = prepare_output(out, overwrite)
     try:
         frames = []
-        for k in range(n_frames):
-            if k:
-                scene.step(frame_step[k] - frame_step[k - 1])
-            frame = scene.capture()
+        for k, frame in source.frames():
             write_frame_images(tmp, k, frame)
-            frames.append(frame_entry(k, frame))
+            frames.append(truth_entry(k, frame))
             if progress:
-                progress(k + 1, n_frames)
+                progress(k + 1, len(source))
         cam = scene.intrinsics.to_json(scene.config.camera)
         cam["fps"] = float(fps)
         write_json_atomic(tmp / "camera.json", cam)

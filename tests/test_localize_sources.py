@@ -57,3 +57,32 @@ def test_bad_sources_are_named(argv, needle, tmp_path, capsys):
     assert main(["localize", *argv, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err
+
+
+def test_the_live_simulator_gives_the_recordings_fused_points_and_an_rrd(sources, tmp_path):
+    """sim:SEED with the recording's scene, rate and standoff localizes the very frames `teasim scene` recorded."""
+    from rerun.chunk import RrdReader
+
+    common = ["--detector", "oracle", "--frames", "3"]
+    assert main(["localize", "--source", f"recording:{sources / 'rec'}", *common, "--out", str(tmp_path / "r")]) == 0
+    assert main(["localize", "--source", "sim:0", "--config", "assets/scenes/ci.toml", "--seconds", "0.05",
+                 "--fps", "60", "--standoff-m", "0.35", *common, "--out", str(tmp_path / "s")]) == 0
+    (doc_r, r), (doc_s, s) = _points(tmp_path / "r"), _points(tmp_path / "s")
+    assert len(r) == len(s) >= 1
+    for x, y in zip(r, s):
+        np.testing.assert_array_equal(np.isnan(x), np.isnan(y))
+        np.testing.assert_allclose(x[np.isfinite(x)], y[np.isfinite(y)], atol=1e-9, rtol=0)
+    assert doc_s["metrics"] == doc_r["metrics"]
+    chunks = list(RrdReader(str(tmp_path / "s" / "localize.rrd")).stream().to_chunks())
+    entities = {c.entity_path for c in chunks}
+    assert {"/camera/rgb", "/camera/depth", "/camera/detections", "/camera/fused", "/camera/truth"} <= entities
+    fused = [c for c in chunks if c.entity_path == "/camera/fused"]
+    n_points = sum(len(v) for c in fused for v in c.to_record_batch().column("Points3D:positions").to_pylist())
+    assert n_points == sum(int(np.isfinite(x).all(axis=1).sum()) for x in s)
+    assert not list((tmp_path / "s").glob(".*partial*"))
+
+
+def test_localize_without_rrd_writes_only_keypoints(sources, tmp_path):
+    assert main(["localize", "--source", f"recording:{sources / 'rec'}", "--detector", "oracle", "--frames", "3",
+                 "--no-rrd", "--out", str(tmp_path / "n")]) == 0
+    assert sorted(p.name for p in (tmp_path / "n").iterdir()) == ["keypoints.json"]

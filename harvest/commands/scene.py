@@ -62,10 +62,25 @@ def build_config(args: argparse.Namespace):
     return dataclasses.replace(cfg, camera=cam)
 
 
+def aimed_scene(cfg, shoot: int | None, standoff_m: float):
+    """(Scene, shoot index): the scene with the wrist camera aimed at `shoot` (default: the nearest) from
+    `standoff_m`; a pose the arm cannot reach is a warning, not an error."""
+    from sim.scene import Scene
+
+    scene = Scene(cfg)
+    if shoot is not None and not 0 <= shoot < len(scene.shoot_ids):
+        raise ConfigError("--shoot", shoot, f"must be in [0, {len(scene.shoot_ids) - 1}]")
+    i = scene.nearest_shoot() if shoot is None else shoot
+    aim = scene.aim_at(scene.keypoints_world()[i, -1], standoff_m)
+    if not aim.converged:
+        print(f"warning: camera pose for shoot {i} not reached ({aim.position_error_m * 1000:.1f} mm off)",
+              file=sys.stderr)
+    return scene, i
+
+
 def run(args: argparse.Namespace) -> int:
     """Build, aim, simulate, record."""
     from sim.recording import record
-    from sim.scene import Scene
 
     if not (math.isfinite(args.seconds) and 0 < args.seconds <= MAX_SECONDS):
         raise ConfigError("--seconds", args.seconds, f"must be in (0, {MAX_SECONDS:g}] simulated seconds")
@@ -81,14 +96,7 @@ def run(args: argparse.Namespace) -> int:
     if args.bag is not None and (args.bag.suffix not in (".db3", ".mcap") or args.bag.exists()):
         raise ConfigError("--bag", str(args.bag), "must be a new path ending in .db3 or .mcap")
     t0 = time.perf_counter()
-    scene = Scene(build_config(args))
-    if args.shoot is not None and not 0 <= args.shoot < len(scene.shoot_ids):
-        raise ConfigError("--shoot", args.shoot, f"must be in [0, {len(scene.shoot_ids) - 1}]")
-    i = scene.nearest_shoot() if args.shoot is None else args.shoot
-    aim = scene.aim_at(scene.keypoints_world()[i, -1], args.standoff_m)
-    if not aim.converged:
-        print(f"warning: camera pose for shoot {i} not reached ({aim.position_error_m * 1000:.1f} mm off)",
-              file=sys.stderr)
+    scene, i = aimed_scene(build_config(args), args.shoot, args.standoff_m)
     n = int(round(args.seconds * args.fps))
     with tqdm(total=n, desc="recording", unit="frame", disable=not sys.stderr.isatty()) as bar:
         out = record(scene, args.out, args.seconds, args.fps, overwrite=args.overwrite,
