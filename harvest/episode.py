@@ -96,6 +96,7 @@ class EpisodeConfig:
     survey_standoff_m: float = 0.55
     obstacle_radius_m: float = 0.35  # branch copies within this distance of the target enter the IK
     obstacle_exclusion_m: float = 0.03  # ... except those this close to the pick point (the blades must reach it)
+    leaf_obstacles: bool = False  # leaves (as capsules along their longest side) enter the IK's obstacles too
     approach: str = "open-loop"  # "servo": camera in the loop through the approach, sway-predicted cut
     servo_revert_s: float = 0.05  # servo: time constant of the mean-reverting sway prediction over the time left
     # from the last frame to the cut (perception.pipeline.predict_reverting; 0 = the window mean)
@@ -276,13 +277,25 @@ class Episode:
         m, d, cfg = self.scene.model, self.scene.data, self.config
         out = []
         for g in self.scene.tree_geom_ids:
-            if m.geom_type[g] != 3 or m.geom_contype[g] == 0:  # capsules still in the scene
+            if m.geom_contype[g] == 0:  # removed from the scene
                 continue
-            axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * m.geom_size[g, 1]
-            p0, p1 = d.geom_xpos[g] - axis, d.geom_xpos[g] + axis
+            R = d.geom_xmat[g].reshape(3, 3)
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                axis = R[:, 2] * m.geom_size[g, 1]
+                centre, radius = d.geom_xpos[g], float(m.geom_size[g, 0])
+            elif cfg.leaf_obstacles and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+                # a leaf: the capsule along its bounding box's longest side, as thick as its half-width
+                c, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+                order = np.argsort(half)
+                long_ax, radius = int(order[-1]), float(half[order[1]])
+                axis = R[:, long_ax] * max(0.0, float(half[long_ax]) - radius)
+                centre = d.geom_xpos[g] + R @ c
+            else:
+                continue
+            p0, p1 = centre - axis, centre + axis
             dist = segment_point_distance(p0, p1, p)
             if cfg.obstacle_exclusion_m < dist < cfg.obstacle_radius_m:
-                out.append(Capsule(p0.copy(), p1.copy(), float(m.geom_size[g, 0])))
+                out.append(Capsule(p0.copy(), p1.copy(), radius))
         return out
 
     def _gt_index(self, shoot_id: int | None, pick_est: np.ndarray) -> int | None:
