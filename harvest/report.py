@@ -10,7 +10,8 @@ import numpy as np
 from harvest.metrics import episode_metrics
 from sim.recording import write_json_atomic
 
-REPORT_KEYS: tuple[str, ...] = ("teasim_version", "seed", "config", "targets", "metrics", "timing")
+REPORT_KEYS: tuple[str, ...] = ("teasim_version", "status", "seed", "config", "targets", "metrics", "timing")
+STATUSES: tuple[str, ...] = ("complete", "unstable")  # unstable: the physics watchdog stopped the episode
 TARGET_KEYS: tuple[str, ...] = ("shoot_id", "detected", "keypoints_est_world_m", "keypoints_gt_world_m",
                                 "keypoint_error_mm", "pick_error_mm", "fusion", "cut", "cycle_time_s")
 METRIC_KEYS: tuple[str, ...] = ("pck", "oks_mean", "pick_error_mm_median", "detection_rate",
@@ -72,6 +73,7 @@ def build_report(result, version: str) -> dict:
     metrics["rejected_candidates"] = result.rejected
     return {
         "teasim_version": version,
+        "status": "complete",
         "seed": int(cfg.scene.seed),
         "config": jsonable(cfg.to_dict()),
         "targets": [target_entry(t) for t in result.targets],
@@ -82,11 +84,24 @@ def build_report(result, version: str) -> dict:
     }
 
 
+def unstable_report(config, error: Exception, version: str) -> dict:
+    """The report of an episode the physics watchdog stopped: status 'unstable', the error, the config, no
+    targets and no metrics (never a success)."""
+    return {"teasim_version": version, "status": "unstable", "error": str(error), "seed": int(config.scene.seed),
+            "config": jsonable(config.to_dict()), "targets": [], "metrics": None, "timing": None}
+
+
 def check_report(report: dict) -> None:
     """Raise ValueError naming the first key missing from the fixed schema."""
     for k in REPORT_KEYS:
         if k not in report:
             raise ValueError(f"report misses {k!r}")
+    if report["status"] not in STATUSES:
+        raise ValueError(f"status {report['status']!r} is not one of {STATUSES}")
+    if report["status"] == "unstable":
+        if not report.get("error"):
+            raise ValueError("an unstable report needs its 'error'")
+        return
     for i, t in enumerate(report["targets"]):
         for k in TARGET_KEYS:
             if k not in t:

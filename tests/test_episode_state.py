@@ -145,3 +145,40 @@ def test_a_binary_file_is_not_toml(tmp_path):
     f.write_bytes(bytes(range(256)))
     with pytest.raises(ConfigError, match="not a TOML file"):
         SceneConfig.from_toml(f)
+
+
+def test_an_unstable_episode_writes_a_report_that_says_so_and_exits_2(tmp_path, capsys):
+    import json
+    import tomllib
+
+    from harvest.cli import main
+
+    data = tomllib.loads(open("assets/scenes/ci.toml").read())
+    data.setdefault("tree", {}).update(wood_youngs_modulus_pa=1e-300, shoot_youngs_modulus_pa=1e-300)
+    bad = tmp_path / "soft.toml"
+    bad.write_text("\n".join(_toml_lines(data)))
+    code = main(["episode", "--config", str(bad), "--detector", "oracle", "--targets", "1", "--no-rrd",
+                 "--out", str(tmp_path / "ep")])
+    err = capsys.readouterr().err
+    assert code == 2 and "unstable at t=" in err and "Traceback" not in err
+    report = json.loads((tmp_path / "ep" / "report.json").read_text())
+    assert report["status"] == "unstable" and "unstable at t=" in report["error"]
+    assert report["targets"] == [] and report["metrics"] is None
+
+
+def _toml_lines(data: dict, prefix: str = "") -> list[str]:
+    """A nested dict as TOML (numbers, booleans, strings and lists of them), tables after the plain keys."""
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(v)
+
+    lines = [f"{k} = {value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{prefix}{k}]", *_toml_lines(v, f"{prefix}{k}.")]
+    return lines

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from sim.errors import ConfigError
+from sim.errors import ConfigError, SimulationError
 
 EPISODE_OUTPUTS = ("report.json", "episode.rrd")
 MAX_FRAMES = 900
@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     from harvest.episode import run_episode
     from harvest.output import staged_output
     from harvest.recorder import EpisodeRecorder
-    from harvest.report import build_report, write_report
+    from harvest.report import build_report, unstable_report, write_report
 
     cfg = build_episode_config(args)
     out = Path(args.out)
@@ -161,12 +161,20 @@ def run(args: argparse.Namespace) -> int:
                                                             recording_id=f"episode-{cfg.scene.seed}")
         try:
             result = run_episode(cfg, recorder, progress)
+        except SimulationError as exc:  # a report that says so (never a success), the partial .rrd, exit 2
+            write_report(build / "report.json", unstable_report(cfg, exc, version()))
+            unstable = exc
+        else:
+            unstable = None
         finally:
             bar.close()
             if recorder is not None:
                 recorder.close()
-        report = build_report(result, version())
-        write_report(build / "report.json", report)
+        if unstable is None:
+            report = build_report(result, version())
+            write_report(build / "report.json", report)
+    if unstable is not None:
+        raise SimulationError(f"{unstable} (report.json in {out} says so; no target counts as harvested)")
     print(summary_table(report))
     print(f"wrote {out / 'report.json'}" + ("" if args.no_rrd else f" and {out / 'episode.rrd'}")
           + f" ({time.perf_counter() - t0:.1f} s)")
