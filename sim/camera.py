@@ -15,7 +15,7 @@ import numpy as np
 
 from perception import d435
 from perception.deproject import Intrinsics
-from sim import validate as V
+from perception.checks import Checked, Number, OneOf, fraction, integer, non_negative, pair, positive, spec
 from sim.errors import ConfigError
 
 # Per resolution: colour intrinsics, depth-imager focal length and min-Z (perception.d435, the one place).
@@ -23,45 +23,33 @@ D435I_MODES = d435.MODES
 
 
 @dataclass(frozen=True)
-class CameraConfig:
+class CameraConfig(Checked):
     """D435i-like RGB-D stream: resolution, rate, and the depth noise model's parameters."""
 
-    resolution: str = "640x480"
-    fps: float = 90.0
-    noise: str = "d435"  # or "ideal" for noise-free depth (controls)
-    subpixel_px: float = d435.SUBPIXEL_PX  # stereo matcher subpixel RMS (Intel's s)
-    baseline_m: float = d435.BASELINE_M
-    max_z_m: float = 6.0
-    noise_correlation_px: float = 1.5  # std of the Gaussian blur that correlates disparity noise
-    correlated_fraction: float = 0.8  # share of disparity-noise variance that is spatially correlated
-    bias_sigma: float = 0.004  # per-episode depth scale error, relative (0.4 %)
-    thin_structure_px: tuple[float, float] = (1.0, 2.0)  # stems narrower than this (depth px) lose depth
-    edge_band_px: int = 1  # half-width of the band at depth discontinuities
-    edge_jump_m: float = 0.03
-    edge_fatten_probability: float = 0.5  # background-side band pixel takes the foreground depth
-    edge_flying_probability: float = 0.25  # ... or a value between the two (else a hole)
-    edge_foreground_hole_probability: float = 0.1
-    depth_units_m: float = d435.DEPTH_UNITS_M
+    PREFIX = "camera"
+    resolution: str = spec("640x480", OneOf(tuple(D435I_MODES)), "colour (and aligned depth) stream size WxH")
+    fps: float = spec(90.0, Number(1.0, 300.0, unit="Hz"), "frame rate")
+    noise: str = spec("d435", OneOf(("d435", "ideal")), "d435 depth noise, or ideal noise-free depth (controls)")
+    subpixel_px: float = spec(d435.SUBPIXEL_PX, positive("px"), "stereo matcher subpixel RMS (Intel's s)")
+    baseline_m: float = spec(d435.BASELINE_M, positive("m", 1.0), "stereo baseline")
+    max_z_m: float = spec(6.0, positive("m"), "farthest valid depth")
+    noise_correlation_px: float = spec(1.5, non_negative("px"), "std of the Gaussian blur that correlates disparity noise")
+    correlated_fraction: float = spec(0.8, fraction(), "share of disparity-noise variance that is spatially correlated")
+    bias_sigma: float = spec(0.004, non_negative(), "per-episode depth scale error, relative (0.4 %)")
+    thin_structure_px: tuple[float, float] = spec((1.0, 2.0), pair(0.0, 50.0, "px"),
+                                                  "stems narrower than this (depth px) lose depth")
+    edge_band_px: int = spec(1, integer(0, 50, "px"), "half-width of the band at depth discontinuities")
+    edge_jump_m: float = spec(0.03, positive("m"), "depth jump that makes an edge")
+    edge_fatten_probability: float = spec(0.5, fraction(), "background-side band pixel takes the foreground depth")
+    edge_flying_probability: float = spec(0.25, fraction(), "... or a value between the two (else a hole)")
+    edge_foreground_hole_probability: float = spec(0.1, fraction(), "foreground band pixel loses its depth")
+    depth_units_m: float = spec(d435.DEPTH_UNITS_M, positive("m"), "metres per z16 depth unit")
 
-    def __post_init__(self) -> None:
-        if self.resolution not in D435I_MODES:
-            raise ConfigError("camera.resolution", self.resolution, f"must be one of {sorted(D435I_MODES)}")
-        V.in_range("camera.fps", self.fps, 1.0, 300.0)
-        V.one_of("camera.noise", self.noise, ("d435", "ideal"))
-        V.positive("camera.subpixel_px", self.subpixel_px)
-        V.positive("camera.baseline_m", self.baseline_m)
-        V.positive("camera.max_z_m", self.max_z_m)
-        V.non_negative("camera.noise_correlation_px", self.noise_correlation_px)
-        V.in_range("camera.correlated_fraction", self.correlated_fraction, 0.0, 1.0)
-        V.non_negative("camera.bias_sigma", self.bias_sigma)
-        V.ordered_pair("camera.thin_structure_px", self.thin_structure_px, 0.0, 50.0)
-        V.non_negative("camera.edge_band_px", self.edge_band_px)
-        V.positive("camera.edge_jump_m", self.edge_jump_m)
-        V.in_range("camera.edge_fatten_probability", self.edge_fatten_probability, 0.0, 1.0)
-        V.in_range("camera.edge_flying_probability", self.edge_flying_probability,
-                   0.0, 1.0 - self.edge_fatten_probability)
-        V.in_range("camera.edge_foreground_hole_probability", self.edge_foreground_hole_probability, 0.0, 1.0)
-        V.positive("camera.depth_units_m", self.depth_units_m)
+    def check(self) -> None:
+        if self.edge_fatten_probability + self.edge_flying_probability > 1.0:
+            raise ConfigError("camera.edge_flying_probability", self.edge_flying_probability,
+                              f"must be in [0, {1.0 - self.edge_fatten_probability:g}] "
+                              "(1 - camera.edge_fatten_probability)")
 
     @property
     def width(self) -> int:

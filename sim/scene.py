@@ -28,6 +28,7 @@ from sim.arm import ARM_CONAFFINITY, CAMERA_NAME, CUTTER_SITE, ArmConfig, JOINT_
 from sim.camera import CameraConfig, CameraIntrinsics, camera_pose, configure_mujoco_camera, project
 from sim.depth_noise import D435DepthNoise
 from sim.config_dict import config_from_dict
+from perception.checks import Checked, Flag, Number, integer, spec
 from sim.errors import ConfigError, SimulationError
 from sim.ground_truth import shoot_boxes, union_with_keypoints, visibility
 from sim.tree import RowConfig, TreeConfig, frame_from_z, generate_layout, place_layout
@@ -41,22 +42,20 @@ BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
 
 @dataclass(frozen=True)
-class SceneConfig:
+class SceneConfig(Checked):
     """Everything that defines a scene; `with_seed` re-seeds tree, wind and episode together."""
 
-    seed: int = 0
+    seed: int = spec(0, integer(0), "scene seed: tree, wind, lighting, sensor noise and detector noise")
     tree: TreeConfig = field(default_factory=TreeConfig)
     wind: WindConfig = field(default_factory=WindConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     arm: ArmConfig = field(default_factory=ArmConfig)
     lighting: LightingConfig = field(default_factory=LightingConfig)
     row: RowConfig = field(default_factory=RowConfig)  # one tree, or a row of them (the arm faces the first)
-    timestep_s: float = 0.002
-    background: bool = True
+    timestep_s: float = spec(0.002, Number(1e-4, 0.005, unit="s"), "physics time step")
+    background: bool = spec(True, Flag(), "ground, sky and background trees")
 
-    def __post_init__(self) -> None:
-        V.non_negative_int("seed", self.seed)
-        V.in_range("timestep_s", self.timestep_s, 1e-4, 0.005)
+    def check(self) -> None:
         if self.row.count > 1 and self.row.spacing_m < 2 * self.tree.canopy_radius_m:
             raise ConfigError("row.spacing_m", self.row.spacing_m,
                               f"is less than two canopy radii ({2 * self.tree.canopy_radius_m:g} m): the trees would grow "

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from sim import validate as V
+from perception.checks import Checked, Number, Seq, integer, non_negative, pair, positive, spec
 from sim.errors import ConfigError
 
 
@@ -20,83 +20,60 @@ MAX_STEM_RADIUS_M = 0.005  # a tender "one bud, three leaves" stem is 1-3 mm thi
 
 
 @dataclass(frozen=True)
-class TreeConfig:
+class TreeConfig(Checked):
     """Parameters of one procedurally generated arbor tea tree."""
 
-    seed: int = 0
-    n_shoots: int = 14
-    canopy_height_m: tuple[float, float] = (1.3, 2.3)
-    canopy_radius_m: float = 0.75
-    trunk_height_m: float = 1.0
-    trunk_radius_m: float = 0.06
-    n_scaffolds: int = 4
-    facing_deg: float = 0.0  # azimuth (about +z, from +x) the shoot-bearing side faces
-    sector_deg: float = 110.0  # twig tips lie within facing +- sector/2
-    min_shoot_spacing_m: float = 0.12
-    twig_length_m: tuple[float, float] = (0.35, 0.55)
-    twig_base_radius_m: float = 0.0045
-    twig_tip_radius_m: float = 0.0020
-    twig_segments: int = 3
-    shoot_stem_radius_m: float = 0.0015
-    wood_youngs_modulus_pa: float = 2.5e9  # green current-season tea wood
-    wood_density_kgm3: float = 1000.0  # green wood, sap included
-    shoot_youngs_modulus_pa: float = 0.8e9  # tender current-season stem
-    damping_ratio: float = 0.03
-    pick_offset_m: float = 0.015  # pick point below leaf3_node along the stem
-    mature_leaves_per_twig: int = 5
-    n_static_twigs: int = 24  # rigid leafy twigs all round the canopy: density and occluders, no DOFs
-    leaf_areal_density_kgm2: float = 0.2
-    leaf_thickness_m: float = 6e-4
+    PREFIX = "tree"
+    seed: int = spec(0, integer(0), "tree seed (layout, lengths, leaves)")
+    n_shoots: int = spec(14, integer(1, 400), "harvestable shoots on the tree")
+    canopy_height_m: tuple[float, float] = spec((1.3, 2.3), pair(0.2, 10.0, "m"), "canopy bottom and top")
+    canopy_radius_m: float = spec(0.75, positive("m", 10.0), "canopy radius")
+    trunk_height_m: float = spec(1.0, positive("m", 10.0), "trunk height (below the canopy)")
+    trunk_radius_m: float = spec(0.06, positive("m", 1.0), "trunk radius")
+    n_scaffolds: int = spec(4, integer(1, 32), "scaffold branches")
+    facing_deg: float = spec(0.0, Number(unit="deg"), "azimuth (about +z, from +x) the shoot-bearing side faces")
+    sector_deg: float = spec(110.0, Number(1.0, 360.0, unit="deg"), "twig tips lie within facing +- sector/2")
+    min_shoot_spacing_m: float = spec(0.12, non_negative("m"), "least distance between two shoots")
+    twig_length_m: tuple[float, float] = spec((0.35, 0.55), pair(0.02, 2.0, "m"), "twig length range")
+    twig_base_radius_m: float = spec(0.0045, positive("m", 0.05), "twig radius at its base")
+    twig_tip_radius_m: float = spec(0.0020, positive("m", 0.05), "twig radius at its tip (a twig tapers)")
+    twig_segments: int = spec(3, integer(1, 32), "hinged segments per twig (finer needs a smaller time step)")
+    shoot_stem_radius_m: float = spec(0.0015, Number(1e-4, MAX_STEM_RADIUS_M, unit="m"), "shoot stem radius")
+    wood_youngs_modulus_pa: float = spec(2.5e9, positive("Pa"), "Young's modulus of green current-season tea wood")
+    wood_density_kgm3: float = spec(1000.0, positive("kg/m^3"), "green wood density, sap included")
+    shoot_youngs_modulus_pa: float = spec(0.8e9, positive("Pa"), "Young's modulus of the tender shoot stem")
+    damping_ratio: float = spec(0.03, Number(1e-4, 1.0), "modal damping ratio of the twigs")
+    pick_offset_m: float = spec(0.015, Number(0.01, 0.02, unit="m"), "pick point below leaf3_node along the stem")
+    mature_leaves_per_twig: int = spec(5, integer(0, 100), "mature leaves per twig")
+    n_static_twigs: int = spec(24, integer(0, 1000),
+                               "rigid leafy twigs all round the canopy: density and occluders, no DOFs")
+    leaf_areal_density_kgm2: float = spec(0.2, positive("kg/m^2"), "leaf mass per area")
+    leaf_thickness_m: float = spec(6e-4, positive("m", 0.01), "leaf thickness")
 
-    def __post_init__(self) -> None:
-        V.positive_int("tree.n_shoots", self.n_shoots)
-        lo, hi = V.ordered_pair("tree.canopy_height_m", self.canopy_height_m, 0.2, 10.0)
-        V.positive("tree.canopy_radius_m", self.canopy_radius_m)
-        V.positive("tree.trunk_height_m", self.trunk_height_m)
-        if self.trunk_height_m >= lo:
-            raise ConfigError("tree.trunk_height_m", self.trunk_height_m, f"must be below the canopy bottom {lo}")
-        V.positive("tree.trunk_radius_m", self.trunk_radius_m)
-        V.positive_int("tree.n_scaffolds", self.n_scaffolds)
-        V.finite("tree.facing_deg", self.facing_deg)
-        V.in_range("tree.sector_deg", self.sector_deg, 1.0, 360.0)
-        V.non_negative("tree.min_shoot_spacing_m", self.min_shoot_spacing_m)
-        V.ordered_pair("tree.twig_length_m", self.twig_length_m, 0.02, 2.0)
-        V.positive("tree.twig_base_radius_m", self.twig_base_radius_m)
-        V.positive("tree.twig_tip_radius_m", self.twig_tip_radius_m)
+    def check(self) -> None:
+        if self.trunk_height_m >= self.canopy_height_m[0]:
+            raise ConfigError("tree.trunk_height_m", self.trunk_height_m,
+                              f"must be below the canopy bottom {self.canopy_height_m[0]}")
         if self.twig_tip_radius_m > self.twig_base_radius_m:
             raise ConfigError("tree.twig_tip_radius_m", self.twig_tip_radius_m,
                               f"a twig tapers: the tip cannot be thicker than its base ({self.twig_base_radius_m} m)")
-        V.positive_int("tree.twig_segments", self.twig_segments)
-        V.in_range("tree.shoot_stem_radius_m", self.shoot_stem_radius_m, 1e-4, MAX_STEM_RADIUS_M)
-        V.positive("tree.wood_youngs_modulus_pa", self.wood_youngs_modulus_pa)
-        V.positive("tree.wood_density_kgm3", self.wood_density_kgm3)
-        V.positive("tree.shoot_youngs_modulus_pa", self.shoot_youngs_modulus_pa)
-        V.in_range("tree.damping_ratio", self.damping_ratio, 1e-4, 1.0)
-        V.in_range("tree.pick_offset_m", self.pick_offset_m, 0.01, 0.02)
-        V.non_negative_int("tree.mature_leaves_per_twig", self.mature_leaves_per_twig)
-        V.non_negative_int("tree.n_static_twigs", self.n_static_twigs)
-        V.positive("tree.leaf_areal_density_kgm2", self.leaf_areal_density_kgm2)
-        V.positive("tree.leaf_thickness_m", self.leaf_thickness_m)
 
 
 @dataclass(frozen=True)
-class RowConfig:
+class RowConfig(Checked):
     """A row of trees: tree k stands k * spacing_m from the first (whose trunk is at the origin) along the azimuth
     direction_deg, each generated from TreeConfig with its own seed (seeds, or tree.seed + k when empty)."""
 
-    count: int = 1
-    spacing_m: float = 3.0
-    direction_deg: float = 90.0  # the row runs along +y: across the arm's view of the first tree
-    seeds: tuple[int, ...] = ()
+    PREFIX = "row"
+    count: int = spec(1, integer(1, 100), "trees in the row")
+    spacing_m: float = spec(3.0, positive("m", 100.0), "trunk to trunk distance")
+    direction_deg: float = spec(90.0, Number(unit="deg"),
+                                "azimuth the row runs along (90: +y, across the arm's view of the first tree)")
+    seeds: tuple[int, ...] = spec((), Seq(integer(0)), "one tree seed per tree, or none for tree.seed + k")
 
-    def __post_init__(self) -> None:
-        V.positive_int("row.count", self.count)
-        V.positive("row.spacing_m", self.spacing_m)
-        V.finite("row.direction_deg", self.direction_deg)
+    def check(self) -> None:
         if self.seeds and len(self.seeds) != self.count:
             raise ConfigError("row.seeds", self.seeds, f"must hold one seed per tree (row.count = {self.count}) or none")
-        for i, seed in enumerate(self.seeds):
-            V.non_negative_int(f"row.seeds[{i}]", seed)
 
     def offsets_m(self) -> np.ndarray:
         """(count, 3) trunk positions."""

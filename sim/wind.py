@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim import validate as V
+from perception.checks import Checked, Number, OneOf, Range, integer, non_negative, positive, spec
 from sim.errors import ConfigError
 
 
@@ -27,45 +27,33 @@ MAX_WIND_MPS = 25.0
 
 
 @dataclass(frozen=True)
-class WindConfig:
+class WindConfig(Checked):
     """Mean wind, turbulence and drag coefficients."""
 
-    mean_speed_mps: float = 2.0
-    direction_deg: float = 90.0  # azimuth the wind blows towards (0 = +x)
-    turbulence_intensity: float = 0.35  # sigma_u / U, typical inside a canopy
-    gust_spectrum: str = "kaimal"  # or "von_karman"
-    integral_length_m: float = 3.0
-    frequency_range_hz: tuple[float, float] = (0.05, 20.0)  # past the twigs' first modes (5-11 Hz)
-    n_modes: int = 32  # per component, log-spaced
-    lateral_ratio: float = 0.75  # sigma_v / sigma_u
-    vertical_ratio: float = 0.5  # sigma_w / sigma_u
-    lateral_coherence: float = 0.6  # transverse wavenumber relative to the along-wind one
-    air_density_kgm3: float = 1.204
-    leaf_drag_coefficient: float = 1.2
-    leaf_friction_coefficient: float = 0.05
-    stem_drag_coefficient: float = 1.1
-    field_rate_hz: float = 100.0  # the gust field is sampled at this rate and held between samples
-    drag_update: str = "field"  # drag recomputed at the field's rate and held ("field"), or every step ("step")
-    seed: int = 0
+    PREFIX = "wind"
+    mean_speed_mps: float = spec(2.0, Number(0.0, MAX_WIND_MPS, unit="m/s"),
+                                 "mean wind speed (the drag model holds up to a gale)")
+    direction_deg: float = spec(90.0, Number(unit="deg"), "azimuth the wind blows towards (0 = +x)")
+    turbulence_intensity: float = spec(0.35, Number(0.0, 2.0), "sigma_u / U, typical inside a canopy")
+    gust_spectrum: str = spec("kaimal", OneOf(("kaimal", "von_karman")), "gust spectrum")
+    integral_length_m: float = spec(3.0, positive("m", 1000.0), "turbulence integral length")
+    frequency_range_hz: tuple[float, float] = spec((0.05, 20.0), Range(Number(0.0, 100.0, lo_open=True, unit="Hz")),
+                                                   "gust modes span this band, past the twigs' first modes (5-11 Hz)")
+    n_modes: int = spec(32, integer(1, 4096), "gust modes per component, log-spaced")
+    lateral_ratio: float = spec(0.75, non_negative(), "sigma_v / sigma_u")
+    vertical_ratio: float = spec(0.5, non_negative(), "sigma_w / sigma_u")
+    lateral_coherence: float = spec(0.6, non_negative(), "transverse wavenumber relative to the along-wind one")
+    air_density_kgm3: float = spec(1.204, positive("kg/m^3"), "air density")
+    leaf_drag_coefficient: float = spec(1.2, non_negative(), "leaf normal drag coefficient")
+    leaf_friction_coefficient: float = spec(0.05, non_negative(), "leaf skin friction coefficient")
+    stem_drag_coefficient: float = spec(1.1, non_negative(), "stem (cylinder) drag coefficient")
+    field_rate_hz: float = spec(100.0, Number(10.0, 10000.0, unit="Hz"),
+                                "the gust field is sampled at this rate and held between samples")
+    drag_update: str = spec("field", OneOf(("field", "step")),
+                            "drag recomputed at the field's rate and held (field), or every step (step)")
+    seed: int = spec(0, integer(0), "gust phase seed")
 
-    def __post_init__(self) -> None:
-        V.in_range("wind.mean_speed_mps", self.mean_speed_mps, 0.0, MAX_WIND_MPS)
-        V.finite("wind.direction_deg", self.direction_deg)
-        V.in_range("wind.turbulence_intensity", self.turbulence_intensity, 0.0, 2.0)
-        V.one_of("wind.gust_spectrum", self.gust_spectrum, ("kaimal", "von_karman"))
-        V.positive("wind.integral_length_m", self.integral_length_m)
-        lo, _ = V.ordered_pair("wind.frequency_range_hz", self.frequency_range_hz, 0.0, 100.0)
-        V.positive("wind.frequency_range_hz[0]", lo)
-        V.positive_int("wind.n_modes", self.n_modes)
-        V.non_negative("wind.lateral_ratio", self.lateral_ratio)
-        V.non_negative("wind.vertical_ratio", self.vertical_ratio)
-        V.non_negative("wind.lateral_coherence", self.lateral_coherence)
-        V.positive("wind.air_density_kgm3", self.air_density_kgm3)
-        V.non_negative("wind.leaf_drag_coefficient", self.leaf_drag_coefficient)
-        V.non_negative("wind.leaf_friction_coefficient", self.leaf_friction_coefficient)
-        V.non_negative("wind.stem_drag_coefficient", self.stem_drag_coefficient)
-        V.in_range("wind.field_rate_hz", self.field_rate_hz, 10.0, 10000.0)
-        V.one_of("wind.drag_update", self.drag_update, ("field", "step"))
+    def check(self) -> None:
         if self.frequency_range_hz[1] > 0.25 * self.field_rate_hz:
             raise ConfigError("wind.frequency_range_hz", self.frequency_range_hz,
                               f"the highest gust frequency must be at most a quarter of wind.field_rate_hz "
