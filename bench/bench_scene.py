@@ -62,7 +62,7 @@ def main() -> None:
         plain()
         times["mujoco rgb+depth"].append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        scene.capture()
+        _ = scene.capture().truth  # ground truth is computed when read
         times["teasim rgb-d (noise + ground truth)"].append(time.perf_counter() - t0)
     res = scene.config.camera.resolution
     fps = {k: 1.0 / np.median(v) for k, v in times.items()}
