@@ -73,6 +73,14 @@ CASES = [
     ("predict-kpt-conf-nan", lambda t: ["predict", _image(t), "--kpt-conf", "nan"], "--kpt-conf"),
     ("predict-empty-folder", lambda t: ["predict", _empty_dir(t)], "holds no image"),
     ("predict-missing-input", lambda t: ["predict", str(t / "nope.png")], "no such file"),
+    # teasim train: flags from TrainConfig's declarations
+    ("train-warmup-nan", lambda t: ["train", "--data", str(t), "--warmup-epochs", "nan"], "--warmup-epochs"),
+    ("train-limit-negative", lambda t: ["train", "--data", str(t), "--limit", "-1"], "--limit"),
+    ("train-close-mosaic-negative", lambda t: ["train", "--data", str(t), "--close-mosaic", "-5"], "--close-mosaic"),
+    ("train-imgsz-33", lambda t: ["train", "--data", str(t), "--imgsz", "33"], "--imgsz"),
+    ("train-lr0-zero", lambda t: ["train", "--data", str(t), "--lr0", "0"], "--lr0"),
+    ("train-model-typo", lambda t: ["train", "--data", str(t), "--model", "yolo12"], "model"),
+    ("train-device-tpu", lambda t: ["train", "--data", str(t), "--device", "tpu"], "device"),
 ]
 
 ECS = "assets/weights/ecs-tea.pt"

@@ -7,6 +7,9 @@ import json
 import time
 from pathlib import Path
 
+from perception.checks import flag
+from perception.train.trainer import TrainConfig
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the `train` subcommand."""
@@ -18,9 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="dataset folder (YOLO-pose or COCO layout); repeat to train on several (their train and val "
                         "splits are concatenated)")
     p.add_argument("--model", default="ecs-tea", help="ecs-tea, yolo11n-pose or yolo11n-pose+B/+C/+D (default ecs-tea)")
-    p.add_argument("--epochs", type=int, default=30)
-    p.add_argument("--imgsz", type=int, default=320, help="input size, longer side (default 320)")
-    p.add_argument("--batch", type=int, default=16)
+    for name in ("epochs", "imgsz", "batch"):
+        p.add_argument(f"--{name}", **flag(TrainConfig, name))
     p.add_argument("--out", type=Path, default=Path("runs/train"), help="run folder (default runs/train)")
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt with its saved settings")
     p.add_argument("--overwrite", action="store_true",
@@ -29,26 +31,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", type=Path, default=None,
                    help="warm start from a weights file or checkpoint of the same --model (fresh optimiser, warm-up "
                         "and schedule)")
-    p.add_argument("--lr0", type=float, default=0.01, help="initial learning rate (default 0.01)")
+    p.add_argument("--lr0", **flag(TrainConfig, "lr0"))
     p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--nbs", type=int, default=16,
-                   help="nominal batch for gradient accumulation (default 16: one step per batch of 16; the reference's "
-                        "64 gives four times fewer optimiser steps)")
-    p.add_argument("--warmup-epochs", type=float, default=3.0, help="warm-up length in epochs (>= 100 iterations)")
-    p.add_argument("--limit", type=int, default=None, help="use only the first N images of each split")
-    p.add_argument("--close-mosaic", type=int, default=10, help="epochs at the end without mosaic (default 10)")
-    p.add_argument("--val-period", type=int, default=1, help="validate every N epochs (and at the end)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    for name in ("seed", "nbs", "warmup_epochs", "limit", "close_mosaic", "val_period", "threads"):
+        p.add_argument(f"--{name.replace('_', '-')}", **flag(TrainConfig, name))
     p.add_argument("--export", type=Path, default=None, help="also write best.pt here as shipped weights")
     p.add_argument("--rect", action="store_true",
                    help="train on the rect validation shape (320x256 at 320) instead of imgsz x imgsz squares")
     p.add_argument("--mosaic-canvas", type=float, default=2.0,
                    help="mosaic canvas in output sizes: 2 (default) lays four whole images on a canvas twice the "
                         "input and crops; 1 is the earlier one-image canvas")
-    p.add_argument("--small-box-px", type=float, default=16.0,
-                   help="assigner: GT sides under this many input px widened to it when choosing candidate anchors "
-                        "(default 16; 0 = off)")
+    p.add_argument("--small-box-px", **flag(TrainConfig, "small_box_px"))
     p.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
                    help="CPU bfloat16 autocast + channels_last (auto: where the CPU has AMX / AVX512-BF16)")
     p.set_defaults(func=run)

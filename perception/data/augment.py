@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from perception.checks import Checked, Number, fraction, integer, non_negative, spec
 from perception.data import photometric
 from perception.data.geometry import BoxFilter, affine_matrix, flip_sample, mosaic_samples, rotation_about, warp_sample
 from perception.data.occlusion import occlude, random_rects
@@ -30,72 +31,56 @@ from perception.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class AugmentConfig:
+class AugmentConfig(Checked):
     """Probabilities and ranges of every augmentation; YOLO steps default to Ultralytics' hyper-parameters.
 
     Horizontal flip serves both Ultralytics' `fliplr` and the paper's mirror flip.
     """
 
     # YOLO pipeline
-    mosaic_probability: float = 1.0
-    mosaic_canvas_scale: float = 2.0  # canvas = this x the output size (reference: 2; 1 = one-image canvas)
-    affine_probability: float = 1.0
-    affine_degrees: float = 0.0
-    affine_translate_fraction: float = 0.1
-    affine_scale_fraction: float = 0.5
-    affine_shear_degrees: float = 0.0
-    flip_probability: float = 0.5
-    hsv_probability: float = 1.0
-    hsv_hue_fraction: float = 0.015
-    hsv_saturation_fraction: float = 0.7
-    hsv_value_fraction: float = 0.4
+    mosaic_probability: float = spec(1.0, fraction(), "mosaic probability")
+    mosaic_canvas_scale: float = spec(2.0, Number(1.0, 4.0),
+                                      "canvas = this x the output size (reference: 2; 1 = one-image canvas)")
+    affine_probability: float = spec(1.0, fraction(), "affine probability")
+    affine_degrees: float = spec(0.0, Number(0.0, 180.0, unit="deg"), "affine degrees")
+    affine_translate_fraction: float = spec(0.1, fraction(), "affine translate fraction")
+    affine_scale_fraction: float = spec(0.5, Number(0.0, 1.0, hi_open=True), "affine scale fraction")
+    affine_shear_degrees: float = spec(0.0, Number(0.0, 90.0, hi_open=True, unit="deg"), "affine shear degrees")
+    flip_probability: float = spec(0.5, fraction(), "flip probability")
+    hsv_probability: float = spec(1.0, fraction(), "hsv probability")
+    hsv_hue_fraction: float = spec(0.015, fraction(), "hsv hue fraction")
+    hsv_saturation_fraction: float = spec(0.7, fraction(), "hsv saturation fraction")
+    hsv_value_fraction: float = spec(0.4, fraction(), "hsv value fraction")
     # the paper's field set
-    rotation_probability: float = 0.1
-    rotation_degrees: float = 30.0
-    occlusion_probability: float = 0.1
-    occlusion_count_max: int = 3
-    occlusion_size_min_fraction: float = 0.05
-    occlusion_size_max_fraction: float = 0.25
-    brightness_probability: float = 0.1
-    brightness_gain_min: float = 0.5
-    brightness_gain_max: float = 1.5
-    fog_probability: float = 0.1
-    fog_density_min: float = 0.2
-    fog_density_max: float = 0.6
-    rain_probability: float = 0.1
-    rain_streak_count: int = 150
-    rain_length_px: float = 15.0
-    rain_slant_degrees: float = 15.0
-    rain_opacity: float = 0.6
-    blur_probability: float = 0.1
-    blur_sigma_px_min: float = 0.5
-    blur_sigma_px_max: float = 2.0
-    noise_probability: float = 0.1
-    noise_sigma_levels_min: float = 3.0
-    noise_sigma_levels_max: float = 15.0
+    rotation_probability: float = spec(0.1, fraction(), "rotation probability")
+    rotation_degrees: float = spec(30.0, Number(0.0, 180.0, unit="deg"), "rotation degrees")
+    occlusion_probability: float = spec(0.1, fraction(), "occlusion probability")
+    occlusion_count_max: int = spec(3, integer(1, 1000), "occlusion count max")
+    occlusion_size_min_fraction: float = spec(0.05, fraction(), "occlusion size min fraction")
+    occlusion_size_max_fraction: float = spec(0.25, fraction(), "occlusion size max fraction")
+    brightness_probability: float = spec(0.1, fraction(), "brightness probability")
+    brightness_gain_min: float = spec(0.5, non_negative(), "brightness gain min")
+    brightness_gain_max: float = spec(1.5, non_negative(), "brightness gain max")
+    fog_probability: float = spec(0.1, fraction(), "fog probability")
+    fog_density_min: float = spec(0.2, non_negative(), "fog density min")
+    fog_density_max: float = spec(0.6, non_negative(), "fog density max")
+    rain_probability: float = spec(0.1, fraction(), "rain probability")
+    rain_streak_count: int = spec(150, integer(1, 100_000), "rain streak count")
+    rain_length_px: float = spec(15.0, non_negative("px"), "rain length px")
+    rain_slant_degrees: float = spec(15.0, Number(0.0, 90.0, unit="deg"), "rain slant degrees")
+    rain_opacity: float = spec(0.6, fraction(), "rain opacity")
+    blur_probability: float = spec(0.1, fraction(), "blur probability")
+    blur_sigma_px_min: float = spec(0.5, non_negative("px"), "blur sigma px min")
+    blur_sigma_px_max: float = spec(2.0, non_negative("px"), "blur sigma px max")
+    noise_probability: float = spec(0.1, fraction(), "noise probability")
+    noise_sigma_levels_min: float = spec(3.0, non_negative(), "noise sigma levels min")
+    noise_sigma_levels_max: float = spec(15.0, non_negative(), "noise sigma levels max")
     # which transformed shoots are kept
-    min_box_side_px: float = 2.0
-    min_area_kept_fraction: float = 0.1
+    min_box_side_px: float = spec(2.0, non_negative("px"), "min box side px")
+    min_area_kept_fraction: float = spec(0.1, fraction(), "min area kept fraction")
 
-    def __post_init__(self) -> None:
-        """Reject out-of-range values, naming the field."""
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-                raise ConfigError(f.name, value, "must be a finite number")
-            if value < 0:
-                raise ConfigError(f.name, value, "must be >= 0")
-            if (f.name.endswith("_probability") or f.name.endswith("_fraction")) and value > 1:
-                raise ConfigError(f.name, value, "must be <= 1")
-        if self.mosaic_canvas_scale < 1:
-            raise ConfigError("mosaic_canvas_scale", self.mosaic_canvas_scale, "must be >= 1")
-        if self.affine_scale_fraction >= 1:
-            raise ConfigError("affine_scale_fraction", self.affine_scale_fraction, "must be < 1 (scale 1 +- it)")
-        if self.affine_shear_degrees >= 90:
-            raise ConfigError("affine_shear_degrees", self.affine_shear_degrees, "must be < 90")
-        for name in ("occlusion_count_max", "rain_streak_count"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ConfigError(name, getattr(self, name), "must be an integer >= 1")
+    def check(self) -> None:
+        """Each (min, max) pair in order."""
         for low, high in (
             ("occlusion_size_min_fraction", "occlusion_size_max_fraction"),
             ("brightness_gain_min", "brightness_gain_max"),

@@ -38,8 +38,10 @@ from torch import nn
 
 from perception.data.augment import AugmentConfig
 from perception.data.errors import DatasetError
+from perception.checks import Checked, Flag, Maybe, Number, OneOf, Text, integer, non_negative, positive, spec
 from perception.errors import ConfigError, WeightsError
 from perception.model import Loss, build_model
+from perception.model.build import parse_name
 from perception.model.loss import SMALL_BOX_PX
 from perception.train.dataset import PoseDataset
 from perception.train.metrics import METRIC_KEYS, fitness
@@ -56,58 +58,51 @@ LOSS_NAMES = ("box", "pose", "kobj", "cls", "dfl")
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(Checked):
     """Everything a training run depends on (saved in every checkpoint)."""
 
     data: str | tuple[str, ...]  # a dataset folder, or several whose splits are concatenated
-    model: str = "ecs-tea"
-    epochs: int = 30
-    imgsz: int = 320
-    batch: int = 16
-    out: str = "runs/train"
-    device: str = "cpu"
-    seed: int = 0
-    lr0: float = 0.01
-    lrf: float = 0.01
-    momentum: float = 0.937
-    weight_decay: float = 5e-4
-    warmup_epochs: float = 3.0
-    warmup_momentum: float = 0.8
-    warmup_bias_lr: float = 0.1
-    nbs: int = 16  # nominal batch; the reference's 64 gives a CPU budget four times fewer optimiser steps
-    close_mosaic: int = 10
-    grad_clip: float = 10.0
-    ema_decay: float = 0.9999
-    ema_tau: float = 2000.0
-    val_split: str = "val"
-    val_period: int = 1
-    limit: int | None = None  # use only the first N images of each split (tests)
-    threads: int | None = None
-    stop_after: int | None = None  # end this call after N epochs (simulates an interruption; tests)
+    model: str = spec("ecs-tea", Text(), "ecs-tea, yolo11n-pose or yolo11n-pose+B/+C/+D")
+    epochs: int = spec(30, integer(1, 100_000), "epochs")
+    imgsz: int = spec(320, Number(32, 4096, integer=True, multiple=32, unit="px"), "input size, longer side")
+    batch: int = spec(16, integer(1, 1024), "images per batch")
+    out: str = spec("runs/train", Text(), "run folder")
+    device: str = spec("cpu", Text(), "cpu, cuda or cuda:N")
+    seed: int = spec(0, integer(0), "seed of initialisation, data order and augmentation")
+    lr0: float = spec(0.01, Number(0.0, 10.0, lo_open=True, hi_open=True), "initial learning rate")
+    lrf: float = spec(0.01, Number(0.0, 1.0, lo_open=True), "final learning rate as a fraction of lr0")
+    momentum: float = spec(0.937, Number(0.0, 1.0, hi_open=True), "SGD momentum (Nesterov)")
+    weight_decay: float = spec(5e-4, non_negative(), "weight decay at the nominal batch")
+    warmup_epochs: float = spec(3.0, non_negative(hi=1000.0), "warm-up length in epochs (>= 100 iterations)")
+    warmup_momentum: float = spec(0.8, Number(0.0, 1.0, hi_open=True), "momentum at the start of the warm-up")
+    warmup_bias_lr: float = spec(0.1, non_negative(hi=10.0), "bias learning rate at the start of the warm-up")
+    nbs: int = spec(16, integer(1, 4096), "nominal batch for gradient accumulation (the reference's 64 gives a CPU "
+                                          "budget four times fewer optimiser steps)")
+    close_mosaic: int = spec(10, integer(0), "epochs at the end without mosaic")
+    grad_clip: float = spec(10.0, positive(), "gradient norm clip")
+    ema_decay: float = spec(0.9999, Number(0.0, 1.0, hi_open=True), "EMA decay")
+    ema_tau: float = spec(2000.0, positive(), "EMA ramp, in updates")
+    val_split: str = spec("val", OneOf(("train", "val", "test")), "split validated during training")
+    val_period: int = spec(1, integer(1), "validate every N epochs (and at the end)")
+    limit: int | None = spec(None, Maybe(integer(1)), "use only the first N images of each split (tests)")
+    threads: int | None = spec(None, Maybe(integer(1, 1024)), "torch CPU threads")
+    stop_after: int | None = spec(None, Maybe(integer(1)), "end this call after N epochs (an interruption; tests)")
     augment: dict = field(default_factory=dict)  # AugmentConfig overrides
-    square: bool = True  # imgsz x imgsz training inputs (False: the validation's rect shape, 320 x 256 at 320)
-    small_box_px: float = SMALL_BOX_PX  # the assigner's small-box rule (0 = off)
-    bf16: bool | None = None  # CPU bfloat16 autocast + channels_last; None = where the CPU supports it
-    init: str | None = None  # warm start: weights file or checkpoint of the same model; fresh optimiser and schedule
+    square: bool = spec(True, Flag(), "imgsz x imgsz training inputs (False: the validation's rect shape)")
+    small_box_px: float = spec(SMALL_BOX_PX, Number(0.0, 1e4, hi_open=True, unit="px"),
+                               "assigner: GT sides under this many input px widened to it (0 = off)")
+    bf16: bool | None = spec(None, Maybe(Flag()), "CPU bfloat16 autocast + channels_last; None = where supported")
+    init: str | None = spec(None, Maybe(Text()), "warm start: weights file or checkpoint of the same model")
 
-    def __post_init__(self) -> None:
-        """Check the numbers that would otherwise fail late."""
+    def check(self) -> None:
+        """The dataset list, the model name, the device and the augmentation overrides."""
         if not isinstance(self.data, str):
             self.data = tuple(str(d) for d in self.data)
             if not self.data:
                 raise ConfigError("data", self.data, "needs at least one dataset folder")
-        for name in ("epochs", "imgsz", "batch", "nbs", "val_period"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(name, v, "must be a positive integer")
-        if not (isinstance(self.lr0, (int, float)) and 0 < self.lr0 < 10):
-            raise ConfigError("lr0", self.lr0, "must be a number in (0, 10)")
-        if self.imgsz % 32:
-            raise ConfigError("imgsz", self.imgsz, "must be a multiple of 32")
+        parse_name(self.model)
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ConfigError("device", self.device, "must be cpu or cuda")
-        if not (isinstance(self.small_box_px, (int, float)) and 0 <= self.small_box_px < 1e4):
-            raise ConfigError("small_box_px", self.small_box_px, "must be a number >= 0")
         AugmentConfig(**self.augment)
 
 
