@@ -11,7 +11,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from perception.checks import flag
 from sim.errors import ConfigError
+from sim.scene import SceneConfig
+from sim.wind import WindConfig
 
 MAX_SECONDS = 600.0
 MAX_FPS = 300.0  # the D435i's fastest depth mode
@@ -25,8 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Simulate D seconds of the scene and record the wrist camera (pointed at the "
                                    "shoot nearest the arm) at F frames per second of simulated time.")
     p.add_argument("--config", type=Path, help="scene TOML file (default: the built-in scene)")
-    p.add_argument("--seed", type=int, default=0, help="seed of tree, wind, lighting and sensor noise (default 0)")
-    p.add_argument("--wind-speed", type=float, default=None, help="mean wind speed in m/s (default 2.0)")
+    p.add_argument("--seed", **flag(SceneConfig, "seed"))
+    p.add_argument("--wind-speed", **flag(WindConfig, "mean_speed_mps", default=None))
     p.add_argument("--seconds", type=float, default=1.0, help="simulated seconds to record (default 1.0)")
     p.add_argument("--fps", type=float, default=30.0, help="frames per simulated second (default 30)")
     p.add_argument("--resolution", default=None, help="640x480 (default) or 848x480")
@@ -43,8 +46,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def build_config(args: argparse.Namespace):
     """SceneConfig from the file (or defaults) with the command-line overrides."""
-    from sim.scene import SceneConfig
-
     cfg = SceneConfig.from_toml(args.config) if args.config else SceneConfig()
     if args.seed is not None:
         if args.seed < 0:
@@ -53,7 +54,11 @@ def build_config(args: argparse.Namespace):
     if args.wind_speed is not None:
         if not (math.isfinite(args.wind_speed) and args.wind_speed >= 0):
             raise ConfigError("--wind-speed", args.wind_speed, "must be a finite number >= 0 m/s")
-        cfg = dataclasses.replace(cfg, wind=dataclasses.replace(cfg.wind, mean_speed_mps=args.wind_speed))
+        try:
+            wind = dataclasses.replace(cfg.wind, mean_speed_mps=args.wind_speed)
+        except ConfigError as exc:
+            raise ConfigError("--wind-speed", args.wind_speed, exc.reason) from None
+        cfg = dataclasses.replace(cfg, wind=wind)
     cam = cfg.camera
     if getattr(args, "resolution", None):
         cam = dataclasses.replace(cam, resolution=args.resolution)
