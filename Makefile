@@ -25,6 +25,7 @@ scene: $(STAMP)
 	$(VENV)/bin/teasim scene --out runs/scene --overwrite
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

@@ -19,7 +19,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import sim  # noqa: E402,F401
-
 from harvest.batch import BatchGrid, LocalBackend, RayBackend, run_batch  # noqa: E402
 from harvest.episode import EpisodeConfig  # noqa: E402
 from sim.scene import SceneConfig  # noqa: E402

@@ -16,7 +16,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import sim  # noqa: E402,F401
-
 from harvest.episode import EpisodeConfig, run_episode  # noqa: E402
 from harvest.metrics import episode_metrics, pick_pck  # noqa: E402
 from sim.scene import SceneConfig  # noqa: E402

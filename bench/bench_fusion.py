@@ -20,8 +20,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from perception.fusion import (ARRAY_RULES, DEFAULT_BASELINE_M, DEFAULT_FOCAL_PX, DEFAULT_SUBPIXEL_PX,  # noqa: E402
-                               Estimator, fuse_depth, rms_z_m)
+from perception.fusion import (  # noqa: E402
+    ARRAY_RULES,
+    DEFAULT_BASELINE_M,
+    DEFAULT_FOCAL_PX,
+    DEFAULT_SUBPIXEL_PX,
+    Estimator,
+    fuse_depth,
+    rms_z_m,
+)
 
 WINDOWS_N = (2, 3, 5, 10, 20)
 THRESHOLDS_M = (0.005, 0.01, 0.02, 0.05)

@@ -11,10 +11,9 @@ from __future__ import annotations
 import argparse
 import time
 
-import sim  # noqa: F401  (MUJOCO_GL before mujoco)
-
 import numpy as np
 
+import sim  # noqa: F401  (MUJOCO_GL before mujoco)
 from sim.scene import Scene, SceneConfig
 
 

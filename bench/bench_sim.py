@@ -17,7 +17,7 @@ import argparse
 import dataclasses
 import time
 
-import sim  # noqa: F401  (MUJOCO_GL before mujoco)
+import sim  # noqa: F401  # isort: skip  (MUJOCO_GL before mujoco)
 
 import mujoco
 import numpy as np

@@ -5,11 +5,10 @@
 
 from pathlib import Path
 
-import sim  # noqa: F401
-
 import cv2
 import numpy as np
 
+import sim  # noqa: F401
 from sim.keypoints import SKELETON
 from sim.scene import Scene, SceneConfig
 

@@ -15,14 +15,14 @@ import sys
 import threading
 
 import sim  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
-from sim.errors import TeasimError
-
 from harvest import commands
+from sim.errors import TeasimError
 
 
 def version() -> str:
     """The installed teasim version."""
-    from importlib.metadata import PackageNotFoundError, version as _v
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as _v
 
     try:
         return _v("teasim")

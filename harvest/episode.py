@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import mujoco
 import numpy as np
@@ -39,9 +39,16 @@ from harvest.ik import ArmIK, Capsule, IKConfig, approach_axis, segment_point_di
 from harvest.survey import Candidate, ShootLimits, implausible_shoot, merge_candidates
 from harvest.timing import StageTimer
 from perception.deproject import Intrinsics
-from perception.pipeline import (CameraModel, Localization, LocalizeConfig, Status, TargetLocalizer,
-                                 predict_reverting, single_frame_world)
 from perception.metrics3d import keypoint_errors_mm
+from perception.pipeline import (
+    CameraModel,
+    Localization,
+    LocalizeConfig,
+    Status,
+    TargetLocalizer,
+    predict_reverting,
+    single_frame_world,
+)
 from sim import validate as V
 from sim.arm import CAMERA_SITE
 from sim.config_dict import config_from_dict
@@ -135,7 +142,7 @@ class EpisodeConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "EpisodeConfig":
+    def from_dict(cls, data: dict) -> EpisodeConfig:
         """The inverse of to_dict (also after JSON); unknown keys are errors that name their dotted path."""
         return config_from_dict(cls, data)
 

@@ -15,13 +15,12 @@ import dataclasses
 import functools
 from dataclasses import dataclass, field
 
-import sim  # noqa: F401, I001  (MUJOCO_GL before mujoco)
-
 import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
+import sim  # noqa: F401, I001  (MUJOCO_GL before mujoco)
 from harvest.controller import ArmController
 from harvest.episode import Episode, EpisodeConfig
 from perception.checks import Checked, OneOf, integer, non_negative, positive, spec

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Callable, Iterator
 
 STAGES: tuple[str, ...] = ("physics", "rendering", "perception", "fusion", "ik", "recording")
 

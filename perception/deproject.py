@@ -10,9 +10,10 @@ float64 where librealsense computes in float32.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class Intrinsics:
         object.__setattr__(self, "coeffs", tuple(_finite_number("coeffs", c) for c in coeffs))
 
     @classmethod
-    def from_json(cls, source: str | Path | Mapping[str, Any]) -> "Intrinsics":
+    def from_json(cls, source: str | Path | Mapping[str, Any]) -> Intrinsics:
         """Read the intrinsics from a camera.json path or its parsed dict (extra fields are ignored)."""
         if isinstance(source, Mapping):
             data = source

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from perception.fusion import median_of_valid
 from perception.errors import ConfigError
+from perception.fusion import median_of_valid
 
 
 class SamplingError(ConfigError):

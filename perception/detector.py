@@ -8,8 +8,9 @@ would see, so that tracking, fusion and metrics can be studied apart from detect
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 

@@ -25,21 +25,29 @@ Shapes: S shoots of the scene (ground-truth order), K = 8 keypoints, N frames.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from perception.detector import Detection, Detector, OracleConfig, OracleDetector
+from perception.keypoints import NUM_KEYPOINTS
 from perception.metrics3d import DEFAULT_OKS_K, keypoint_errors_mm, oks, shoot_scale_mm
-from perception.pipeline import (CameraModel, FusedKeypoints, LocalizeConfig, LocalizeError, check_depth_range,
-                                 check_frames, check_rule, check_threshold, frame_keypoints, fuse_window, sample_frames)
+from perception.pipeline import (
+    CameraModel,
+    FusedKeypoints,
+    LocalizeConfig,
+    LocalizeError,
+    check_frames,
+    frame_keypoints,
+    fuse_window,
+    sample_frames,
+)
+from perception.recording import Recording
 from perception.rs_temporal import RsTemporalFilter, rs_temporal_sample
 from perception.tracking import TrackResult, consistency_mask, mean_keypoint_distance
-from perception.keypoints import NUM_KEYPOINTS
-from perception.recording import Recording
 
 DETECTORS: tuple[str, ...] = ("oracle", "ecs-tea")  # names `make_detector` builds
 MATCH_GATE_PX = 20.0  # farthest mean keypoint distance at which a detection is taken for a ground-truth shoot

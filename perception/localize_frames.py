@@ -13,7 +13,7 @@ from perception.detector import Detection, Detector
 from perception.frames import RGBDFrame
 from perception.keypoints import NUM_KEYPOINTS, PICK_INDEX
 from perception.metrics3d import keypoint_errors_mm, oks, shoot_scale_mm
-from perception.pipeline import CameraModel, FusedKeypoints, LocalizeConfig, fuse_window, frame_keypoints, sample_frames
+from perception.pipeline import CameraModel, FusedKeypoints, LocalizeConfig, frame_keypoints, fuse_window, sample_frames
 
 
 @dataclass(frozen=True, eq=False)

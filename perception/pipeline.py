@@ -33,16 +33,24 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import enum
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from perception import d435
 from perception.deproject import Intrinsics, deproject, project
 from perception.detector import NUM_KEYPOINTS, Detection, Detector
-from perception.fusion import (ESTIMATOR_NAMES, RS_TEMPORAL_RULE, RULES, FusionError, fuse_depth,
-                               median_of_valid, rms_z_m)
+from perception.fusion import (
+    ESTIMATOR_NAMES,
+    RS_TEMPORAL_RULE,
+    RULES,
+    FusionError,
+    fuse_depth,
+    median_of_valid,
+    rms_z_m,
+)
 from perception.rs_temporal import RsTemporalConfig
 from perception.tracking import TrackerConfig, TrackResult, follow, track
 
@@ -127,7 +135,7 @@ class CameraModel:
     fps: float = float(d435.FPS)
 
     @classmethod
-    def from_json(cls, camera: Mapping[str, Any]) -> "CameraModel":
+    def from_json(cls, camera: Mapping[str, Any]) -> CameraModel:
         """Build from a parsed camera.json (docs/recording-format.md); stereo fields fall back to D435 defaults."""
         defaults = cls.__dataclass_fields__
         get = lambda key, name: float(camera.get(key, defaults[name].default))  # noqa: E731
@@ -558,10 +566,11 @@ class Localization:
     reason: str = ""  # "" or why the target has no pick point ("gate miss", a STATUS_NAMES entry)
 
     @classmethod
-    def missed(cls, n_keypoints: int, n_frames: int, reason: str) -> "Localization":
+    def missed(cls, n_keypoints: int, n_frames: int, reason: str) -> Localization:
         nan = np.full(n_keypoints, np.nan)
         return cls(False, None, np.full((n_keypoints, 3), np.nan), np.full((n_keypoints, 3), np.nan),
-                   np.full((n_keypoints, 3), np.nan), np.full((n_keypoints, n_frames, 2), np.nan), np.zeros((n_keypoints, n_frames), bool), nan,
+                   np.full((n_keypoints, 3), np.nan), np.full((n_keypoints, n_frames, 2), np.nan),
+                   np.zeros((n_keypoints, n_frames), bool), nan,
                    ["none"] * n_keypoints, np.zeros(n_keypoints, int), nan.copy(),
                    np.full(n_keypoints, Status.NOT_REPORTED, np.int8), reason)
 
@@ -631,7 +640,8 @@ class TargetLocalizer:
                                 rs_depth)
         status = fused.status[0]
         reason = "" if status[self.pick_index] == Status.OK else STATUS_NAMES[status[self.pick_index]]
-        return Localization(True, det, fused.world[0], fused.velocity[0], fused.window_mean[0], tracks.uv_px[0], tracks.consistent[0],
+        return Localization(True, det, fused.world[0], fused.velocity[0], fused.window_mean[0], tracks.uv_px[0],
+                            tracks.consistent[0],
                             fused.depth_m[0], [str(r) for r in fused.rule_used[0]], fused.n_used[0],
                             fused.sigma_m[0], status, reason)
 

@@ -25,7 +25,7 @@ class Recording:
     ground_truth: dict
 
     @classmethod
-    def open(cls, root: str | Path) -> "Recording":
+    def open(cls, root: str | Path) -> Recording:
         """Open and validate a recording folder."""
         root = Path(root)
         for name in ("camera.json", "ground_truth.json"):

@@ -141,7 +141,7 @@ class RsTemporalFilter:
             self._sensor.close()
             self._open = False
 
-    def __enter__(self) -> "RsTemporalFilter":
+    def __enter__(self) -> RsTemporalFilter:
         """Use as a context manager that closes the sensor on exit."""
         return self
 

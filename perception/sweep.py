@@ -21,25 +21,41 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
 from perception.data.atomic import write_bytes_atomic, write_text_atomic
 from perception.detector import Detector
+from perception.errors import ConfigError
 from perception.fusion import RS_TEMPORAL_RULE
-from perception.localize import (CameraModel, LocalizeConfig, LocalizeError, Observation, check_depth_range,
-                                 check_frames, check_rule, check_threshold, estimate, make_detector, observe_window,
-                                 recording_detector_seed, slice_observation)
-from perception.pipeline import DEPTH_SAMPLINGS, KEYPOINT_SOURCES, PIPELINE_RULES
+from perception.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PICK_INDEX, SKELETON
+from perception.localize import (
+    Observation,
+    estimate,
+    make_detector,
+    observe_window,
+    recording_detector_seed,
+    slice_observation,
+)
 from perception.metrics3d import DEFAULT_OKS_K, keypoint_errors_mm, oks, pck, shoot_scale_mm
+from perception.pipeline import (
+    DEPTH_SAMPLINGS,
+    KEYPOINT_SOURCES,
+    PIPELINE_RULES,
+    CameraModel,
+    LocalizeConfig,
+    LocalizeError,
+    check_depth_range,
+    check_frames,
+    check_rule,
+    check_threshold,
+)
+from perception.recording import Recording
 from perception.rs_temporal import RsTemporalConfig, RsTemporalFilter
 from perception.tracking import TrackerConfig
-from perception.errors import ConfigError
-from perception.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PICK_INDEX, SKELETON
-from perception.recording import Recording
 
 THRESHOLD_RULES: tuple[str, ...] = ("adaptive", "adaptive-scaled")  # the rules T changes
 CSV_PCK_MM: tuple[float, ...] = (2.0, 5.0, 10.0, 20.0)

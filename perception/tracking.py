@@ -17,16 +17,17 @@ estimates the std of Gaussian motion noise robustly).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from perception.fusion import median_of_valid
 from perception.errors import ConfigError
+from perception.fusion import median_of_valid
 from perception.keypoints import NUM_KEYPOINTS
 
 METHODS: tuple[str, ...] = ("lk", "redetect", "loftr")

@@ -14,8 +14,8 @@ import mujoco
 import numpy as np
 
 from perception import d435
-from perception.deproject import Intrinsics
 from perception.checks import Checked, Number, OneOf, fraction, integer, non_negative, pair, positive, spec
+from perception.deproject import Intrinsics
 from sim.errors import ConfigError
 
 # Per resolution: colour intrinsics, depth-imager focal length and min-Z (perception.d435, the one place).
@@ -80,7 +80,7 @@ class CameraIntrinsics(Intrinsics):
     model: str = d435.COLOR_DISTORTION_MODEL  # what the D435i's colour stream reports
 
     @classmethod
-    def from_config(cls, cfg: CameraConfig) -> "CameraIntrinsics":
+    def from_config(cls, cfg: CameraConfig) -> CameraIntrinsics:
         m = cfg.mode
         return cls(cfg.width, cfg.height, m["fx"], m["fy"], m["ppx"], m["ppy"])
 

@@ -13,22 +13,22 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from dataclasses import dataclass, field
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
 import sim  # noqa: F401  (MUJOCO_GL)
+from perception.checks import Checked, Flag, Number, integer, spec
 from sim import validate as V
 from sim.aim import AimResult, look_rotation, solve_camera_pose
 from sim.appearance import LightingConfig, add_lights, add_materials, save_textures
-from sim.arm import ARM_CONAFFINITY, CAMERA_NAME, CUTTER_SITE, ArmConfig, JOINT_NAMES, add_arm, build_arm_model
+from sim.arm import ARM_CONAFFINITY, CAMERA_NAME, CUTTER_SITE, JOINT_NAMES, ArmConfig, add_arm, build_arm_model
 from sim.camera import CameraConfig, CameraIntrinsics, camera_pose, configure_mujoco_camera, project
-from sim.depth_noise import D435DepthNoise
 from sim.config_dict import config_from_dict
-from perception.checks import Checked, Flag, Number, integer, spec
+from sim.depth_noise import D435DepthNoise
 from sim.errors import ConfigError, SimulationError
 from sim.ground_truth import shoot_boxes, union_with_keypoints, visibility
 from sim.tree import RowConfig, TreeConfig, frame_from_z, generate_layout, place_layout
@@ -67,7 +67,7 @@ class SceneConfig(Checked):
                               f"is more than {reach:g} m from the trunk (canopy radius + {MAX_ARM_GAP_M:g} m): "
                               "the arm could not reach a single shoot")
 
-    def with_seed(self, seed: int) -> "SceneConfig":
+    def with_seed(self, seed: int) -> SceneConfig:
         """The same scene recipe with every random draw keyed to seed."""
         return dataclasses.replace(self, seed=seed, tree=dataclasses.replace(self.tree, seed=seed),
                                    wind=dataclasses.replace(self.wind, seed=seed))
@@ -77,12 +77,12 @@ class SceneConfig(Checked):
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "SceneConfig":
+    def from_dict(cls, data: dict) -> SceneConfig:
         """Build from a nested dict (the inverse of to_dict); unknown keys are errors that name the key."""
         return config_from_dict(cls, data)
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "SceneConfig":
+    def from_toml(cls, path: str | Path) -> SceneConfig:
         """Read a TOML scene file (see assets/scenes/default.toml)."""
         p = Path(path)
         try:

@@ -15,7 +15,6 @@ import numpy as np
 from perception.checks import Checked, Number, Seq, integer, non_negative, pair, positive, spec
 from sim.errors import ConfigError
 
-
 MAX_STEM_RADIUS_M = 0.005  # a tender "one bud, three leaves" stem is 1-3 mm thick
 
 

@@ -192,7 +192,8 @@ class _Builder:
                   size=[s.bud_radius_m, s.bud_radius_m, 0.5 * s.bud_length_m],
                   material=self.mat["bud"][s.id % len(self.mat["bud"])], density=900.0)
         hs.geoms.append(f"shoot{s.id}_bud")
-        self.handles.drag.append(DragElement(b.name, f"shoot{s.id}_bud", np.array([0, 0, z_bud]), np.array([0.0, 0, 1]), "cylinder",
+        self.handles.drag.append(DragElement(b.name, f"shoot{s.id}_bud", np.array([0, 0, z_bud]), np.array([0.0, 0, 1]),
+                                             "cylinder",
                                              2 * s.bud_radius_m * s.bud_length_m))
         hs.bodies += [a.name, b.name]
         # Keypoint sites, in KEYPOINT_NAMES order; hidden (group 4) so they never render.
@@ -255,7 +256,8 @@ class ChainModes:
         return float(h[i]), i
 
 
-def chain_modes(m: mujoco.MjModel, d: mujoco.MjData, stiffness: dict[str, float]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def chain_modes(m: mujoco.MjModel, d: mujoco.MjData,
+                stiffness: dict[str, float]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Per chain root body id: (dof ids, stiffness per dof, eigenvalues w^2 of K v = w^2 M v) at the current pose,
     M the joint-space mass matrix (armature included) and K the hinge springs."""
     M = np.zeros((m.nv, m.nv))

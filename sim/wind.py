@@ -21,7 +21,6 @@ import numpy as np
 from perception.checks import Checked, Number, OneOf, Range, integer, non_negative, positive, spec
 from sim.errors import ConfigError
 
-
 # Beyond a strong gale the quadratic leaf drag with fixed coefficients (and an intact canopy) is no model.
 MAX_WIND_MPS = 25.0
 

@@ -1,9 +1,9 @@
 """Shared fixtures. `import sim` first: it sets MUJOCO_GL=egl before mujoco loads."""
 
-import sim  # noqa: F401
-
 import numpy as np
 import pytest
+
+import sim  # noqa: F401
 
 
 @pytest.fixture(scope="session")

@@ -7,8 +7,7 @@ import pytest
 
 rs = pytest.importorskip("pyrealsense2")
 
-from perception.deproject import (GeometryError, Intrinsics, IntrinsicsError, camera_to_world,  # noqa: E402
-                                  deproject, project)
+from perception.deproject import GeometryError, Intrinsics, IntrinsicsError, camera_to_world, deproject, project  # noqa: E402
 
 COEFFS = {
     "none": (0.0, 0.0, 0.0, 0.0, 0.0),

@@ -5,8 +5,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from perception.fusion import (ARRAY_RULES, ESTIMATOR_NAMES, RULES, Estimator, FusionError, fuse_depth,
-                               median_of_valid, rms_z_m, scaled_threshold_m, valid_mask)
+from perception.fusion import (
+    ARRAY_RULES,
+    ESTIMATOR_NAMES,
+    RULES,
+    Estimator,
+    FusionError,
+    fuse_depth,
+    median_of_valid,
+    rms_z_m,
+    scaled_threshold_m,
+    valid_mask,
+)
 from sim.errors import ConfigError
 
 NAN = np.nan

@@ -41,7 +41,7 @@ def test_async_vector_env_of_two_steps_and_truncates():
         assert obs["rgb"].shape == (2, 480, 640, 3) and obs["depth"].dtype == np.uint16
         assert not np.array_equal(obs["rgb"][0], obs["rgb"][1])  # two trees
         zero = np.zeros(envs.action_space.shape, np.float32)
-        for k in range(5):
+        for _ in range(5):
             obs, reward, terminated, truncated, info = envs.step(zero)
         assert truncated.all() and not terminated.any()  # max_steps = 5
         assert np.all(reward < 0)  # the time cost, nothing cut

@@ -1,9 +1,8 @@
 """`teasim episode` bad input fails before any simulation, with exit code 2 and a message naming the flag."""
 
-import sim  # noqa: F401
-
 import pytest
 
+import sim  # noqa: F401
 import sim.scene
 from harvest.cli import build_parser, main
 

@@ -1,7 +1,5 @@
 """A headless CI episode (oracle detector, fixed seed, 1 m/s wind): success, PCK, determinism, report, .rrd."""
 
-import sim  # noqa: F401
-
 import json
 from pathlib import Path
 
@@ -9,6 +7,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
+import sim  # noqa: F401
 from harvest.cli import main
 from harvest.report import METRIC_KEYS, REPORT_KEYS, TARGET_KEYS
 

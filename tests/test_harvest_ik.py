@@ -1,10 +1,9 @@
 """harvest.ik: 50 random reachable cutter poses within 1 mm; unreachable targets are reported, not raised."""
 
-import sim  # noqa: F401
-
 import numpy as np
 import pytest
 
+import sim  # noqa: F401
 from harvest.ik import ArmIK, Capsule, approach_axis
 from sim.arm import CAMERA_SITE, ArmConfig
 

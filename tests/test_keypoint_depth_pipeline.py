@@ -3,8 +3,8 @@
 import cv2
 import numpy as np
 
-from perception.depth_sampling import sample_depth
 from perception.deproject import Intrinsics, deproject
+from perception.depth_sampling import sample_depth
 from perception.fusion import Estimator, fuse_depth
 from perception.tracking import track
 

@@ -11,9 +11,20 @@ import pytest
 from harvest.commands.sweep import SeedRecordingSpec, ensure_recordings
 from perception.detector import Detection, OracleDetector
 from perception.fusion import RULES
-from perception.localize import (CameraModel, LocalizeConfig, LocalizeError, estimate, evaluate, load_window,
-                                 localize_window, make_detector, match_detections, observe_window,
-                                 recording_detector_seed, slice_observation)
+from perception.localize import (
+    CameraModel,
+    LocalizeConfig,
+    LocalizeError,
+    estimate,
+    evaluate,
+    load_window,
+    localize_window,
+    make_detector,
+    match_detections,
+    observe_window,
+    recording_detector_seed,
+    slice_observation,
+)
 from perception.metrics3d import pck
 from perception.sweep import rank_error_mm
 from perception.tracking import track

@@ -5,8 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from perception.metrics3d import (DEFAULT_OKS_K, MetricsError, keypoint_errors_mm, oks, pck,
-                                  shoot_scale_mm)
+from perception.metrics3d import DEFAULT_OKS_K, MetricsError, keypoint_errors_mm, oks, pck, shoot_scale_mm
 
 NAN = np.nan
 

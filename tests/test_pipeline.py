@@ -7,10 +7,22 @@ import numpy as np
 import pytest
 
 from perception.deproject import Intrinsics
-from perception.pipeline import (DEFAULT_STEM_KEYPOINTS, DEFAULT_STEM_PAIRS, CameraModel, LocalizeConfig,
-                                 LocalizeError, Status, fuse_window, kalman_fuse, nearest_cluster,
-                                 predict_position, predict_reverting, sample_frames, stem_length_plausible,
-                                 deproject_to_axis)
+from perception.pipeline import (
+    DEFAULT_STEM_KEYPOINTS,
+    DEFAULT_STEM_PAIRS,
+    CameraModel,
+    LocalizeConfig,
+    LocalizeError,
+    Status,
+    deproject_to_axis,
+    fuse_window,
+    kalman_fuse,
+    nearest_cluster,
+    predict_position,
+    predict_reverting,
+    sample_frames,
+    stem_length_plausible,
+)
 from sim.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PICK_INDEX
 
 INTR = Intrinsics(width=64, height=48, fx=600.0, fy=600.0, ppx=31.5, ppy=23.5, model="none", coeffs=(0.0,) * 5)

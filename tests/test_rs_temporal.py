@@ -6,8 +6,13 @@ import pytest
 pytest.importorskip("pyrealsense2")
 
 from perception.deproject import Intrinsics  # noqa: E402
-from perception.rs_temporal import (RsTemporalConfig, RsTemporalConfigError, RsTemporalError,  # noqa: E402
-                                    RsTemporalFilter, rs_temporal_sample)
+from perception.rs_temporal import (  # noqa: E402
+    RsTemporalConfig,
+    RsTemporalConfigError,
+    RsTemporalError,
+    RsTemporalFilter,
+    rs_temporal_sample,
+)
 
 W, H, F, B = 48, 40, 383.0, 0.05
 INTR = Intrinsics(W, H, F, F, (W - 1) / 2, (H - 1) / 2, "brown_conrady")

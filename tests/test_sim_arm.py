@@ -1,6 +1,5 @@
 """The arm: UR5e DH kinematics, limits, position servos holding a pose under gravity."""
 
-import mujoco
 import numpy as np
 import pytest
 

@@ -7,10 +7,20 @@ import pytest
 
 from harvest.cli import main
 from harvest.commands.sweep import SeedRecordingSpec, parse_seeds
-from perception.pipeline import PIPELINE_RULES as RULES
 from perception.localize import LocalizeError
-from perception.sweep import (CSV_COLUMNS, FIGURES, SweepConfig, SweepResult, best_per_rule, per_keypoint_oks,
-                              rank_error_mm, run_sweep, summarize, window_ends)
+from perception.pipeline import PIPELINE_RULES as RULES
+from perception.sweep import (
+    CSV_COLUMNS,
+    FIGURES,
+    SweepConfig,
+    SweepResult,
+    best_per_rule,
+    per_keypoint_oks,
+    rank_error_mm,
+    run_sweep,
+    summarize,
+    window_ends,
+)
 from sim.errors import ConfigError
 from sim.recording import Recording
 

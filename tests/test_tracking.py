@@ -4,8 +4,16 @@ import cv2
 import numpy as np
 import pytest
 
-from perception.tracking import (TrackerConfig, TrackerError, associate_detections, consistency_mask,
-                                 flow_from_matches, load_loftr, track, track_loftr)
+from perception.tracking import (
+    TrackerConfig,
+    TrackerError,
+    associate_detections,
+    consistency_mask,
+    flow_from_matches,
+    load_loftr,
+    track,
+    track_loftr,
+)
 
 H, W = 120, 160
 NAN_PX = float("nan")

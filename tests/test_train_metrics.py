@@ -9,8 +9,16 @@ import json
 import numpy as np
 import pytest
 
-from perception.train.metrics import (OKS_AREA_FACTOR, OKS_SIGMA, PoseStats, ap_per_class, compute_ap, fitness,
-                                      keypoint_oks, match_predictions)
+from perception.train.metrics import (
+    OKS_AREA_FACTOR,
+    OKS_SIGMA,
+    PoseStats,
+    ap_per_class,
+    compute_ap,
+    fitness,
+    keypoint_oks,
+    match_predictions,
+)
 
 
 def _det(box, score, kpts):

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from perception.data.augment import AugmentConfig, augment
 from perception.data.geometry import BoxFilter, mosaic_samples
 from perception.data.sample import Instance, Sample
-from perception.data.synthetic import find_mark, mark_colour, marked_sample
+from perception.data.synthetic import marked_sample
 from perception.model import build_model
 from perception.model.assigner import TaskAlignedAssigner, anchors_in_boxes, enlarge_small_boxes
 from perception.model.loss import Loss

@@ -34,7 +34,7 @@ def _config(data: Path, out: Path, **kw):
 def test_resume_matches_uninterrupted_run(tiny_data: Path, tmp_path: Path) -> None:
     from perception.train.trainer import train
 
-    full = train(_config(tiny_data, tmp_path / "full"), progress=False)
+    train(_config(tiny_data, tmp_path / "full"), progress=False)
     part = train(_config(tiny_data, tmp_path / "part", stop_after=1), progress=False)
     assert part["last"]["epoch"] == 1
     resumed = train(_config(tiny_data, tmp_path / "part"), resume=True, progress=False)

@@ -44,7 +44,8 @@ def anchors_in_boxes(points: torch.Tensor, boxes: torch.Tensor, eps: float = 1e-
 
 
 class TaskAlignedAssigner(nn.Module):
-    """Assign each GT its top-k inside anchors by align = score^alpha * CIoU^beta; an anchor claimed twice keeps the larger IoU."""
+    """Assign each GT its top-k inside anchors by align = score^alpha * CIoU^beta; an anchor claimed twice keeps the
+    larger IoU."""
 
     def __init__(self, topk: int = 10, num_classes: int = 1, alpha: float = 0.5, beta: float = 6.0, eps: float = 1e-9,
                  min_box_px: float = 0.0) -> None:

@@ -43,7 +43,8 @@ class C3k(nn.Module):
 class C3k2(nn.Module):
     """C2f-style split block whose n inner blocks are Bottleneck(e=0.5) or, with c3k, C3k(n=2)."""
 
-    def __init__(self, c1: int, c2: int, n: int = 1, c3k: bool = False, e: float = 0.5, g: int = 1, shortcut: bool = True) -> None:
+    def __init__(self, c1: int, c2: int, n: int = 1, c3k: bool = False, e: float = 0.5, g: int = 1,
+                 shortcut: bool = True) -> None:
         super().__init__()
         self.c = int(c2 * e)
         self.cv1 = Conv(c1, 2 * self.c, 1)

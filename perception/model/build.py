@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from perception.errors import ConfigError
+from perception.keypoints import NUM_KEYPOINTS
 from perception.model.conv import fuse_model
 from perception.model.csff import CSFF
 from perception.model.decode import decode
@@ -12,8 +14,6 @@ from perception.model.efficientnetv2 import EfficientNetV2
 from perception.model.head import PoseHead, RawPreds
 from perception.model.scsa import SCSA
 from perception.model.yolo11 import PAN, YOLO11Backbone, no_attn
-from perception.errors import ConfigError
-from perception.keypoints import NUM_KEYPOINTS
 
 BASELINE = "yolo11n-pose"
 SWITCHES = {"B": "EfficientNetV2 backbone", "C": "CSFF neck", "D": "SCSA attention"}

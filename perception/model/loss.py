@@ -59,7 +59,8 @@ def oks_loss(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, area: tor
 
 
 class Loss:
-    """Loss(model)(raw, targets) -> (scalar to backpropagate = sum of gained terms x bs, detached (5,) [box, pose, kobj, cls, dfl]).
+    """Loss(model)(raw, targets) -> (scalar to backpropagate = sum of gained terms x bs,
+    detached (5,) [box, pose, kobj, cls, dfl]).
 
     targets: one float tensor per image of shape (n, 1 + 4 + 3K): class, box x1 y1 x2 y2 in input pixels,
     then K keypoints x y v in input pixels (v = 0 for unlabelled or invisible, anything else visible).

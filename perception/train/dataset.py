@@ -24,15 +24,16 @@ import cv2
 import numpy as np
 import torch
 
-from perception.data.augment import AugmentConfig, augment as augment_sample
+from perception.data.augment import AugmentConfig
+from perception.data.augment import augment as augment_sample
 from perception.data.coco import load_coco
 from perception.data.errors import DatasetError
 from perception.data.geometry import BoxFilter, resize_sample
 from perception.data.image_io import read_image
 from perception.data.sample import Sample
 from perception.data.yolo import load_yolo_labels
-from perception.model.letterbox import Letterbox, letterbox
 from perception.keypoints import NUM_KEYPOINTS
+from perception.model.letterbox import Letterbox, letterbox
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 STRIDE = 32

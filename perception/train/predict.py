@@ -13,10 +13,10 @@ import cv2
 import numpy as np
 import torch
 
+from perception.keypoints import NUM_KEYPOINTS
 from perception.model import Letterbox, non_max_suppression
 from perception.train.dataset import prepare_image, to_tensor
 from perception.train.weights import load_model
-from perception.keypoints import NUM_KEYPOINTS
 
 
 @dataclass

@@ -36,9 +36,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from perception.checks import Checked, Flag, Maybe, Number, OneOf, Text, integer, non_negative, positive, spec
 from perception.data.augment import AugmentConfig
 from perception.data.errors import DatasetError
-from perception.checks import Checked, Flag, Maybe, Number, OneOf, Text, integer, non_negative, positive, spec
 from perception.errors import ConfigError, WeightsError
 from perception.model import Loss, build_model
 from perception.model.build import parse_name
