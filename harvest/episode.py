@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import mujoco
@@ -208,6 +208,32 @@ class TimedRecorder:
         return timed
 
 
+class FrameContext(Mapping):
+    """A detector's per-frame context {"index", "shoots"}; "shoots" (the ground truth) is built on first access."""
+
+    def __init__(self, frame: Frame, index: int) -> None:
+        self._frame, self._index, self._shoots = frame, index, None
+
+    def __getitem__(self, key: str):
+        if key == "index":
+            return self._index
+        if key == "shoots":
+            if self._shoots is None:
+                truth = self._frame.truth
+                self._shoots = truth.to_json() if truth is not None else []
+            return self._shoots
+        raise KeyError(key)
+
+    def __contains__(self, key: object) -> bool:  # without building the ground truth
+        return key in ("index", "shoots")
+
+    def __iter__(self):
+        return iter(("index", "shoots"))
+
+    def __len__(self) -> int:
+        return 2
+
+
 class Episode:
     """Runs the state machine on one scene."""
 
@@ -269,9 +295,10 @@ class Episode:
         return frame
 
     @staticmethod
-    def context(frame: Frame, index: int) -> dict:
-        """What the detector gets beside the image: the frame index and (for the oracle) the ground truth."""
-        return {"index": index, "shoots": frame.truth.to_json() if frame.truth is not None else []}
+    def context(frame: Frame, index: int) -> Mapping:
+        """What the detector gets beside the image: the frame index and (for the oracle) the ground truth, computed
+        only if the detector reads it (ECS-Tea never does, so its frames cost no ground truth)."""
+        return FrameContext(frame, index)
 
     def reacquire_gate_m(self) -> float:
         """Gate around the survey's pick point for re-acquiring a target: grows with the expected sway."""

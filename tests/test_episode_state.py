@@ -182,3 +182,19 @@ def _toml_lines(data: dict, prefix: str = "") -> list[str]:
         if isinstance(v, dict):
             lines += ["", f"[{prefix}{k}]", *_toml_lines(v, f"{prefix}{k}.")]
     return lines
+
+
+def test_the_detector_context_builds_ground_truth_only_when_read():
+    from harvest.episode import FrameContext
+
+    calls = []
+
+    class _Frame:
+        @property
+        def truth(self):
+            calls.append(1)
+            return None
+
+    ctx = FrameContext(_Frame(), 7)
+    assert ctx["index"] == 7 and "shoots" in ctx and len(ctx) == 2 and not calls
+    assert ctx["shoots"] == [] and ctx["shoots"] == [] and len(calls) == 1
