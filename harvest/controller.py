@@ -27,31 +27,25 @@ import numpy as np
 
 from harvest.ik import ArmIK
 from harvest.timing import StageTimer
-from sim import validate as V
+from perception.checks import Checked, Number, integer, non_negative, positive, spec
 from sim.arm import CUTTER_SITE
 
 
 @dataclass(frozen=True)
-class ControllerConfig:
+class ControllerConfig(Checked):
     """Control rate, speed limits and settling of the physical arm."""
 
-    control_hz: float = 50.0
-    max_joint_speed_rad_s: float = 3.0  # peak speed of a joint-space transfer (the UR5e's joints: pi rad/s)
-    min_move_s: float = 0.1
-    approach_speed_m_s: float = 0.5  # peak cutter speed along an approach (the UR5e's tool: 1 m/s)
-    retreat_speed_m_s: float = 1.0  # peak cutter speed backing out after a cut (the UR5e tool limit)
-    ik_iters_per_tick: int = 3
-    settle_speed_rad_s: float = 0.02  # settled: every joint slower than this ...
-    settle_error_rad: float = 1e-3  # ... and this close to its command
-    settle_max_s: float = 0.1
-
-    def __post_init__(self) -> None:
-        V.in_range("controller.control_hz", self.control_hz, 1.0, 1000.0)
-        for f in ("max_joint_speed_rad_s", "min_move_s", "approach_speed_m_s", "retreat_speed_m_s", "settle_speed_rad_s",
-                  "settle_error_rad"):
-            V.positive(f"controller.{f}", getattr(self, f))
-        V.non_negative("controller.settle_max_s", self.settle_max_s)
-        V.positive_int("controller.ik_iters_per_tick", self.ik_iters_per_tick)
+    PREFIX = "controller"
+    control_hz: float = spec(50.0, Number(1.0, 1000.0, unit="Hz"), "control rate")
+    max_joint_speed_rad_s: float = spec(3.0, positive("rad/s", 10.0),
+                                        "peak speed of a joint-space transfer (the UR5e's joints: pi rad/s)")
+    min_move_s: float = spec(0.1, positive("s"), "shortest transfer")
+    approach_speed_m_s: float = spec(0.5, positive("m/s", 2.0), "peak cutter speed along an approach (UR5e tool: 1 m/s)")
+    retreat_speed_m_s: float = spec(1.0, positive("m/s", 2.0), "peak cutter speed backing out after a cut")
+    ik_iters_per_tick: int = spec(3, integer(1, 100), "IK iterations per control tick (servo)")
+    settle_speed_rad_s: float = spec(0.02, positive("rad/s"), "settled: every joint slower than this ...")
+    settle_error_rad: float = spec(1e-3, positive("rad"), "... and this close to its command")
+    settle_max_s: float = spec(0.1, non_negative("s"), "longest wait for settling")
 
 
 def _charged(kind: str):

@@ -38,7 +38,9 @@ from harvest.detectors import build_detector, resolve_detector
 from harvest.ik import ArmIK, Capsule, IKConfig, approach_axis, segment_point_distance
 from harvest.survey import Candidate, ShootLimits, implausible_shoot, merge_candidates
 from harvest.timing import StageTimer
+from perception.checks import Checked, Flag, Number, OneOf, Seq, Text, fraction, integer, non_negative, positive, spec
 from perception.deproject import Intrinsics
+from perception.errors import ConfigError
 from perception.metrics3d import keypoint_errors_mm
 from perception.pipeline import (
     CameraModel,
@@ -49,7 +51,6 @@ from perception.pipeline import (
     predict_reverting,
     single_frame_world,
 )
-from sim import validate as V
 from sim.arm import CAMERA_SITE
 from sim.config_dict import config_from_dict
 from sim.keypoints import PICK_INDEX
@@ -60,6 +61,7 @@ DEFAULT_SURVEY_POINTS_M: tuple[tuple[float, float, float], ...] = (
 
 
 APPROACHES: tuple[str, ...] = ("open-loop", "servo")
+MAX_TARGETS = 1000
 OBSERVE_POSES: tuple[str, ...] = ("precut", "standoff")
 
 
@@ -76,66 +78,52 @@ class State(enum.Enum):
 
 
 @dataclass(frozen=True)
-class EpisodeConfig:
+class EpisodeConfig(Checked):
     """Everything that defines one episode (scene, detector, localization, motion and scoring)."""
 
     scene: SceneConfig = field(default_factory=SceneConfig)
-    detector: str = "ecs-tea"  # the shipped weights; "oracle" = ground truth + pixel noise
-    oracle_pixel_noise_px: float = 1.0
-    oracle_miss_rate: float = 0.0
+    detector: str = spec("ecs-tea", Text(), "ecs-tea (the shipped weights) or oracle (ground truth + pixel noise)")
+    oracle_pixel_noise_px: float = spec(1.0, non_negative("px", 100.0), "oracle keypoint noise std")
+    oracle_miss_rate: float = spec(0.0, fraction(), "oracle: probability a detectable shoot is missed")
     localization: LocalizeConfig = field(default_factory=LocalizeConfig)
-    targets: int = 10  # K: attempts before the episode ends
-    time_budget_s: float = 120.0  # simulated seconds
-    standoff_m: float = 0.35  # camera distance of the separate observation pose (observe="standoff", fallback)
-    precut_offset_m: float = 0.12  # pre-cut pose: the cutter this far before the pick point along the approach;
-    # observed from there, the camera sees the pick point at about 0.22 m (beyond the D435i's 0.175 m minimum)
-    observe: str = "precut"  # "precut": the N frames come from the pre-cut pose (no transfer between observing
-    # and approaching); "standoff": a camera pose `standoff_m` away first, then a transfer to the pre-cut pose
-    retreat_m: float = 0.12  # back out this far along the approach after the cut (the way it came in, clear of
-    # the neighbours; the next transfer then starts outside the canopy)
-    cut_tolerance_m: float = 0.01
-    localization_tolerance_m: float = 0.01
-    min_score: float = 0.3  # survey candidates below this detector score are never targets
-    shoot_check: bool = False  # True: a fused candidate whose 3-D size is not a tea shoot's is not cut (no attempt
-    # spent); off by default: at the pre-cut view a true shoot's fused leaf3 node can be centimetres off in depth
+    targets: int = spec(10, integer(1, MAX_TARGETS), "K: attempts before the episode ends")
+    time_budget_s: float = spec(120.0, positive("s", 3600.0), "simulated seconds after which no target is started")
+    standoff_m: float = spec(0.35, positive("m", 3.0),
+                             "camera distance of the separate observation pose (observe=standoff, fallback)")
+    # observed from the pre-cut pose, the camera sees the pick point at about 0.22 m (beyond the D435i's 0.175 m)
+    precut_offset_m: float = spec(0.12, positive("m", 1.0),
+                                  "pre-cut pose: the cutter this far before the pick point along the approach")
+    observe: str = spec("precut", OneOf(OBSERVE_POSES),
+                        "precut: the N frames from the pre-cut pose (no transfer between observing and approaching); "
+                        "standoff: a camera pose standoff_m away first, then a transfer to the pre-cut pose")
+    retreat_m: float = spec(0.12, non_negative("m", 1.0), "back out this far along the approach after the cut (the "
+                                                          "next transfer then starts outside the canopy)")
+    cut_tolerance_m: float = spec(0.01, positive("m", 1.0), "a cut counts within this distance of the true pick point")
+    localization_tolerance_m: float = spec(0.01, positive("m", 1.0), "a fused pick point counts within this distance")
+    min_score: float = spec(0.3, fraction(), "survey candidates below this detector score are never targets")
+    # off by default: at the pre-cut view a true shoot's fused leaf3 node can be centimetres off in depth
+    shoot_check: bool = spec(False, Flag(), "a fused candidate whose 3-D size is not a tea shoot's is not cut")
     shoot_limits: ShootLimits = field(default_factory=ShootLimits)
-    survey_points_m: tuple[tuple[float, float, float], ...] = DEFAULT_SURVEY_POINTS_M
-    survey_standoff_m: float = 0.55
-    obstacle_radius_m: float = 0.35  # branch copies within this distance of the target enter the IK
-    obstacle_exclusion_m: float = 0.03  # ... except those this close to the pick point (the blades must reach it)
-    leaf_obstacles: bool = False  # leaves (as capsules along their longest side) enter the IK's obstacles too
-    approach: str = "open-loop"  # "servo": camera in the loop through the approach, sway-predicted cut
-    servo_revert_s: float = 0.05  # servo: time constant of the mean-reverting sway prediction over the time left
-    # from the last frame to the cut (perception.pipeline.predict_reverting; 0 = the window mean)
-    servo_window_m: float = 0.004  # servo: the cut triggers once the predicted pick point is this close ...
-    servo_hold_max_s: float = 0.2  # ... or this long after the approach path ends
-    reacquire_gate_m: float = 0.025  # re-acquisition gate around the survey's pick point in still air ...
-    reacquire_gate_per_wind2_m: float = 0.0025  # ... plus this times the squared wind speed (drag, so sway, ~ U^2)
+    survey_points_m: tuple[tuple[float, float, float], ...] = spec(
+        DEFAULT_SURVEY_POINTS_M, Seq(Seq(Number(unit="m"), 3), min_length=1), "aim points of the survey views")
+    survey_standoff_m: float = spec(0.55, positive("m", 3.0), "camera distance of the survey views")
+    obstacle_radius_m: float = spec(0.35, non_negative("m", 5.0), "branch copies within this distance of the target "
+                                                                  "enter the IK")
+    obstacle_exclusion_m: float = spec(0.03, non_negative("m", 1.0), "... except those this close to the pick point "
+                                                                     "(the blades must reach it)")
+    leaf_obstacles: bool = spec(False, Flag(), "leaves (capsules along their longest side) join the IK's obstacles")
+    approach: str = spec("open-loop", OneOf(APPROACHES),
+                         "open-loop, or servo: camera in the loop through the approach, sway-predicted cut")
+    servo_revert_s: float = spec(0.05, non_negative("s"), "servo: time constant of the mean-reverting sway prediction "
+                                                          "over the time left to the cut (0 = the window mean)")
+    servo_window_m: float = spec(0.004, non_negative("m"), "servo: cut once the predicted pick point is this close ...")
+    servo_hold_max_s: float = spec(0.2, non_negative("s"), "... or this long after the approach path ends")
+    reacquire_gate_m: float = spec(0.025, positive("m"), "re-acquisition gate around the survey's pick point in "
+                                                         "still air ...")
+    reacquire_gate_per_wind2_m: float = spec(0.0025, non_negative("m"), "... plus this times the squared wind speed "
+                                                                        "(drag, so sway, ~ U^2)")
     ik: IKConfig = field(default_factory=IKConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
-
-    def __post_init__(self) -> None:
-        V.positive_int("targets", self.targets)
-        V.positive("time_budget_s", self.time_budget_s)
-        V.positive("standoff_m", self.standoff_m)
-        V.positive("precut_offset_m", self.precut_offset_m)
-        V.non_negative("retreat_m", self.retreat_m)
-        if self.observe not in OBSERVE_POSES:
-            raise V.ConfigError("observe", self.observe, f"choose from {' '.join(OBSERVE_POSES)}")
-        V.positive("cut_tolerance_m", self.cut_tolerance_m)
-        V.positive("localization_tolerance_m", self.localization_tolerance_m)
-        V.in_range("oracle_miss_rate", self.oracle_miss_rate, 0.0, 1.0)
-        V.non_negative("oracle_pixel_noise_px", self.oracle_pixel_noise_px)
-        V.positive("survey_standoff_m", self.survey_standoff_m)
-        V.positive("reacquire_gate_m", self.reacquire_gate_m)
-        if self.approach not in APPROACHES:
-            raise V.ConfigError("approach", self.approach, f"choose from {' '.join(APPROACHES)}")
-        V.non_negative("servo_revert_s", self.servo_revert_s)
-        V.non_negative("servo_window_m", self.servo_window_m)
-        V.non_negative("servo_hold_max_s", self.servo_hold_max_s)
-        V.non_negative("reacquire_gate_per_wind2_m", self.reacquire_gate_per_wind2_m)
-        if not self.survey_points_m:
-            raise V.ConfigError("survey_points_m", self.survey_points_m, "needs at least one aim point")
 
     def to_dict(self) -> dict:
         """Plain nested dict (JSON friendly): the report's `config`, replayed by from_dict."""
@@ -250,7 +238,7 @@ class Episode:
             if scene is None:
                 self.scene = Scene(cfg.scene)
             elif scene.config != cfg.scene:
-                raise V.ConfigError("scene", "a built scene", "was built from another SceneConfig than this episode's")
+                raise ConfigError("scene", "a built scene", "was built from another SceneConfig than this episode's")
             else:
                 self.scene = scene
                 scene.reset()

@@ -22,7 +22,7 @@ import mink
 import mujoco
 import numpy as np
 
-from sim import validate as V
+from perception.checks import Checked, integer, non_negative, positive, spec
 from sim.arm import CAMERA_SITE, CUTTER_SITE, JOINT_NAMES, ArmConfig, add_arm
 
 ARM_GEOM_PREFIXES: tuple[str, ...] = ("link", "cutter", "d435i")  # moving arm geoms (not pedestal or base)
@@ -38,32 +38,26 @@ READY_SEED_Q = (math.pi, -1.2, 1.9, -0.7, 1.3, 0.0)
 
 
 @dataclass(frozen=True)
-class IKConfig:
+class IKConfig(Checked):
     """Tolerances, step size, restarts and collision margins of the IK solver."""
 
-    position_tol_m: float = 1e-3
-    axis_tol_rad: float = 0.01
-    up_tol_rad: float = 0.05  # roll about the pointing axis, when an up direction is asked for
-    up_cost: float = 0.3
-    dt_s: float = 0.05  # integration step of one iteration
-    max_joint_speed_rad_s: float = math.pi  # -> at most 0.157 rad per iteration at dt = 0.05
-    posture_cost: float = 1e-3
-    axis_cost: float = 1.0
-    max_iters: int = 400
-    restart_every: int = 100  # iterations without convergence before a restart from a perturbed posture
-    restart_sigma_rad: float = 0.4
-    collision_min_distance_m: float = 0.01
-    collision_detection_distance_m: float = 0.06
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        for f in ("position_tol_m", "axis_tol_rad", "dt_s", "max_joint_speed_rad_s", "posture_cost", "axis_cost",
-                  "up_tol_rad", "up_cost",
-                  "restart_sigma_rad", "collision_detection_distance_m"):
-            V.positive(f"ik.{f}", getattr(self, f))
-        V.non_negative("ik.collision_min_distance_m", self.collision_min_distance_m)
-        V.positive_int("ik.max_iters", self.max_iters)
-        V.positive_int("ik.restart_every", self.restart_every)
+    PREFIX = "ik"
+    position_tol_m: float = spec(1e-3, positive("m"), "position tolerance")
+    axis_tol_rad: float = spec(0.01, positive("rad"), "pointing-axis tolerance")
+    up_tol_rad: float = spec(0.05, positive("rad"), "roll about the pointing axis, when an up direction is asked for")
+    up_cost: float = spec(0.3, positive(), "weight of the up-axis task")
+    dt_s: float = spec(0.05, positive("s"), "integration step of one iteration")
+    max_joint_speed_rad_s: float = spec(math.pi, positive("rad/s"), "joint-speed cap per iteration (pi: 0.157 rad "
+                                                                    "per iteration at dt = 0.05)")
+    posture_cost: float = spec(1e-3, positive(), "weight of the posture task")
+    axis_cost: float = spec(1.0, positive(), "weight of the pointing-axis task")
+    max_iters: int = spec(400, integer(1, 100_000), "iterations before giving up")
+    restart_every: int = spec(100, integer(1), "iterations without convergence before a restart from a perturbed "
+                                               "posture")
+    restart_sigma_rad: float = spec(0.4, positive("rad"), "std of the restart perturbation")
+    collision_min_distance_m: float = spec(0.01, non_negative("m"), "closest the arm may come to a branch copy")
+    collision_detection_distance_m: float = spec(0.06, positive("m"), "branch copies nearer than this are constrained")
+    seed: int = spec(0, integer(0), "restart seed")
 
 
 @dataclass(frozen=True)

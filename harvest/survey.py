@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from perception.checks import Checked, pair, spec
 from perception.detector import Detection
-from sim import validate as V
 from sim.keypoints import KEYPOINT_NAMES, PICK_INDEX
 
 LEAF3_NODE = PICK_INDEX - 1  # keypoint above the pick point along the stem
@@ -21,18 +21,15 @@ BUD_TIP = KEYPOINT_NAMES.index("bud_tip")
 
 
 @dataclass(frozen=True)
-class ShootLimits:
+class ShootLimits(Checked):
     """What the fused keypoints of a tea shoot look like in 3-D (m), wide around the one-bud-three-leaves
     geometry (pick point 10-20 mm below the leaf3 node, 18-26 mm between the leaf3 and leaf2 nodes,
     about 65-95 mm from the pick point to the bud tip); a candidate outside them is not cut."""
 
-    stem_m: tuple[float, float] = (0.004, 0.040)  # pick point - leaf3 node
-    internode_m: tuple[float, float] = (0.006, 0.060)  # leaf3 node - leaf2 node
-    length_m: tuple[float, float] = (0.025, 0.200)  # pick point - bud tip
-
-    def __post_init__(self) -> None:
-        for f in ("stem_m", "internode_m", "length_m"):
-            V.ordered_pair(f"shoot_limits.{f}", getattr(self, f), 0.0, 1.0)
+    PREFIX = "shoot_limits"
+    stem_m: tuple[float, float] = spec((0.004, 0.040), pair(0.0, 1.0, "m"), "pick point - leaf3 node distance")
+    internode_m: tuple[float, float] = spec((0.006, 0.060), pair(0.0, 1.0, "m"), "leaf3 node - leaf2 node distance")
+    length_m: tuple[float, float] = spec((0.025, 0.200), pair(0.0, 1.0, "m"), "pick point - bud tip distance")
 
 
 def implausible_shoot(keypoints_world: np.ndarray, limits: ShootLimits = ShootLimits()) -> str:

@@ -8,33 +8,37 @@ import sys
 import time
 from pathlib import Path
 
+from harvest.episode import EpisodeConfig
+from perception.checks import flag
 from sim.errors import ConfigError, SimulationError
+from sim.scene import SceneConfig
+from sim.wind import WindConfig
 
 EPISODE_OUTPUTS = ("report.json", "episode.rrd")
 MAX_FRAMES = 900
 
 FLAGS_HELP = {
     "config": "scene TOML file (default: the built-in scene; assets/scenes/ci.toml is the small CI scene)",
-    "seed": "seed of tree, wind, lighting, sensor noise and detector noise (default 0)",
-    "wind_speed": "mean wind speed in m/s (default: the scene's, 2.0 for the built-in scene)",
+    "seed": "seed of tree, wind, lighting, sensor noise and detector noise",
+    "wind_speed": "mean wind speed (default: the scene's)",
     "detector": "ecs-tea (the shipped assets/weights/ecs-tea.pt, docs/model-card.md; the default) or oracle "
                 "(ground truth + 1 px noise: perception out of the loop)",
     "frames": "N, frames captured per target at the camera rate (90 Hz by default) and fused (default 10)",
     "threshold_m": "T, the adaptive fusion threshold on the depth std in metres (default 0.01)",
     "fusion": "fusion rule (default kalman: every frame deprojected and fused in 3-D by a motion model; adaptive "
               "is the paper's depth rule)",
-    "targets": "K, number of shoots to attempt before the episode ends (default 10)",
-    "time_budget_s": "simulated seconds after which no new target is started (default 120)",
-    "standoff_m": "camera distance to the shoot at the standoff observation pose in metres (--observe standoff, "
-                  "and the fallback view when the pre-cut view misses the pick point; default 0.35)",
-    "observe": "precut (default: the N frames are taken from the pre-cut pose 12 cm before the pick point, no "
-               "transfer between observing and approaching) or standoff (a camera pose --standoff-m away first, "
-               "then a transfer to the pre-cut pose: the cycle before issue 11)",
+    "targets": "K, number of shoots to attempt before the episode ends",
+    "time_budget_s": "simulated seconds after which no new target is started",
+    "standoff_m": "camera distance to the shoot at the standoff observation pose (--observe standoff, and the "
+                  "fallback view when the pre-cut view misses the pick point)",
+    "observe": "precut: the N frames are taken from the pre-cut pose 12 cm before the pick point, no transfer "
+               "between observing and approaching; standoff: a camera pose --standoff-m away first, then a transfer "
+               "to the pre-cut pose (the cycle before issue 11)",
     "tolerance_m": "cut and localization tolerance: cutter (or fused pick point) within this many metres of "
                    "the true pick point (default 0.01)",
-    "approach": "open-loop (default: approach the point fused at the observation and cut) or servo (keep the "
-                "wrist camera in the loop while the pick point is beyond its minimum range, re-aim at the pick point "
-                "predicted at the cut and cut when it is in the blade window)",
+    "approach": "open-loop: approach the point fused at the observation and cut; servo: keep the wrist camera in "
+                "the loop while the pick point is beyond its minimum range, re-aim at the pick point predicted at "
+                "the cut and cut when it is in the blade window",
     "out": "output folder for report.json and episode.rrd (default runs/episode)",
     "no_rrd": "do not write episode.rrd",
     "overwrite": "replace the report.json / episode.rrd of an earlier run in --out (only once the new run is complete)",
@@ -51,19 +55,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "the tree keeps swaying) to the fused picking point and cut. Writes report.json "
                                    "(docs/report-format.md) and episode.rrd (open with `rerun episode.rrd`).")
     p.add_argument("--config", type=Path, help=FLAGS_HELP["config"])
-    p.add_argument("--seed", type=int, default=None, help=FLAGS_HELP["seed"])
-    p.add_argument("--wind-speed", type=float, default=None, metavar="M_PER_S", help=FLAGS_HELP["wind_speed"])
+    p.add_argument("--seed", **flag(SceneConfig, "seed", FLAGS_HELP["seed"], default=None))
+    p.add_argument("--wind-speed", **flag(WindConfig, "mean_speed_mps", FLAGS_HELP["wind_speed"], default=None))
     p.add_argument("--detector", default=None, help=FLAGS_HELP["detector"])
     p.add_argument("--frames", type=int, default=10, metavar="N", help=FLAGS_HELP["frames"])
     p.add_argument("--threshold-m", type=float, default=0.01, metavar="T", help=FLAGS_HELP["threshold_m"])
     p.add_argument("--fusion", default="kalman", metavar="RULE",
                    help=FLAGS_HELP["fusion"] + f"; one of {', '.join(RULES)}")
-    p.add_argument("--targets", type=int, default=10, metavar="K", help=FLAGS_HELP["targets"])
-    p.add_argument("--time-budget-s", type=float, default=120.0, metavar="S", help=FLAGS_HELP["time_budget_s"])
-    p.add_argument("--standoff-m", type=float, default=0.35, metavar="M", help=FLAGS_HELP["standoff_m"])
+    for name in ("targets", "time_budget_s", "standoff_m"):
+        p.add_argument(f"--{name.replace('_', '-')}", **flag(EpisodeConfig, name, FLAGS_HELP[name]))
     p.add_argument("--tolerance-m", type=float, default=0.01, metavar="M", help=FLAGS_HELP["tolerance_m"])
-    p.add_argument("--approach", default="open-loop", help=FLAGS_HELP["approach"])
-    p.add_argument("--observe", default="precut", help=FLAGS_HELP["observe"])
+    p.add_argument("--approach", **flag(EpisodeConfig, "approach", FLAGS_HELP["approach"]))
+    p.add_argument("--observe", **flag(EpisodeConfig, "observe", FLAGS_HELP["observe"]))
     p.add_argument("--out", type=Path, default=Path("runs/episode"), help=FLAGS_HELP["out"])
     p.add_argument("--no-rrd", action="store_true", help=FLAGS_HELP["no_rrd"])
     p.add_argument("--overwrite", action="store_true", help=FLAGS_HELP["overwrite"])
@@ -91,10 +94,10 @@ def build_episode_config(args: argparse.Namespace):
         raise ConfigError("--observe", args.observe, f"choose one of {', '.join(OBSERVE_POSES)}")
     if args.targets < 1:
         raise ConfigError("--targets", args.targets, "K must be an integer >= 1")
-    for flag, value in (("--time-budget-s", args.time_budget_s), ("--standoff-m", args.standoff_m),
+    for name, value in (("--time-budget-s", args.time_budget_s), ("--standoff-m", args.standoff_m),
                         ("--tolerance-m", args.tolerance_m)):
         if not (math.isfinite(value) and value > 0):
-            raise ConfigError(flag, value, "must be a finite number > 0")
+            raise ConfigError(name, value, "must be a finite number > 0")
     if args.config is not None and not Path(args.config).is_file():
         raise ConfigError("--config", str(args.config), "no such file")
     try:
