@@ -40,8 +40,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from perception import d435
+from perception.checks import Check, Checked, Maybe, Number, OneOf, Seq, integer, non_negative, pair, positive, spec
 from perception.deproject import Intrinsics, deproject, project
 from perception.detector import NUM_KEYPOINTS, Detection, Detector
+from perception.errors import ConfigError
 from perception.fusion import (
     ESTIMATOR_NAMES,
     RS_TEMPORAL_RULE,
@@ -82,45 +84,39 @@ class Status(enum.IntEnum):
 STATUS_NAMES: tuple[str, ...] = ("ok", "keypoint not reported", "track lost", "no valid depth", "depth inconsistent")
 
 
+FRAMES = integer(1, 100_000)  # N, a window length in frames
+RULE = OneOf(PIPELINE_RULES)
+THRESHOLD = non_negative("m")  # T of the adaptive rules
+DEPTH_RANGE = pair(0.0, None, "m")
+
+
+def _declared(check: Check, name: str, value: Any) -> Any:
+    """`check` on `value`, a failure a LocalizeError naming `name`."""
+    try:
+        return check.check(name, value)
+    except ConfigError as exc:
+        raise LocalizeError(name, value, exc.reason) from None
+
+
 def check_frames(name: str, value: Any) -> int:
     """Raise LocalizeError unless ``value`` is an integer window length >= 1."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise LocalizeError(name, value, "the window length N must be an integer >= 1 frame")
-    return int(value)
+    return int(_declared(FRAMES, name, value))
 
 
 def check_rule(name: str, value: Any) -> str:
     """Raise LocalizeError unless ``value`` is one of PIPELINE_RULES."""
-    if value not in PIPELINE_RULES:
-        raise LocalizeError(name, value, f"unknown fusion rule; choose from {' '.join(PIPELINE_RULES)}")
-    return value
+    return _declared(RULE, name, value)
 
 
 def check_threshold(name: str, value: Any) -> float:
     """Raise LocalizeError unless ``value`` is a finite threshold >= 0 m."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(value) or value < 0:
-        raise LocalizeError(name, value, "the fusion threshold T must be a finite number >= 0 (metres)")
-    return float(value)
+    return float(_declared(THRESHOLD, name, value))
 
 
 def check_depth_range(name: str, value: Any) -> tuple[float, float]:
     """Raise LocalizeError unless ``value`` is a (low, high) pair of depths with 0 <= low <= high."""
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise LocalizeError(name, value, "needs two depths LOW HIGH in metres") from None
-    if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi):
-        raise LocalizeError(name, value, "needs finite depths with 0 <= LOW <= HIGH (metres)")
-    return lo, hi
-
-
-def _check(name: str, value: Any, *, zero: bool = False) -> None:
-    """Raise LocalizeError unless ``value`` is a finite number > 0 (>= 0 with ``zero``)."""
-    ok = not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating)) \
-        and np.isfinite(value) and (value >= 0 if zero else value > 0)
-    if not ok:
-        raise LocalizeError(name, value, "must be a finite number " + (">= 0" if zero else "> 0"))
+    lo, hi = _declared(DEPTH_RANGE, name, tuple(value) if isinstance(value, list) else value)
+    return float(lo), float(hi)
 
 
 @dataclass(frozen=True)
@@ -150,59 +146,49 @@ class CameraModel:
 
 
 @dataclass(frozen=True)
-class LocalizeConfig:
+class LocalizeConfig(Checked):
     """One localization setting, shared by the episode and the sweep (lengths in m, pixels in px, times in s)."""
 
-    frames: int = 10  # N, window length in frames
-    rule: str = KALMAN_RULE  # one of PIPELINE_RULES; "adaptive" is the paper's
-    threshold_m: float = 0.01  # T of the adaptive rules (ignored by the others)
-    keypoints: str = "redetect"  # "redetect": detect in every frame, LK bridges gaps; "track": detect once, LK chain
+    ERROR = LocalizeError
+    frames: int = spec(10, FRAMES, "N, window length in frames")
+    rule: str = spec(KALMAN_RULE, RULE, "fusion rule; adaptive is the paper's")
+    threshold_m: float = spec(0.01, THRESHOLD, "T of the adaptive rules (ignored by the others)")
+    keypoints: str = spec("redetect", OneOf(KEYPOINT_SOURCES),
+                          "redetect: detect in every frame, LK bridges gaps; track: detect once, LK chain")
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    depth_sampling: str = "nearest-cluster"  # or "median" (of the window; 1x1 = the paper's single pixel)
-    sample_window_px: int = 5  # odd side of the depth window around each keypoint pixel
-    cluster_gap_m: float = 0.01  # depths farther apart than this belong to different surfaces
-    cluster_min_px: int = 2  # a surface needs this many pixels of the window (1 for a 1x1 window)
-    temporal_cluster_share: float = 0.25  # kalman: the nearest depth cluster over frames needs this share of N
-    stem_radius_m: float = 0.0015  # added along the view ray for stem keypoints (0 = none)
-    stem_keypoints: tuple[int, ...] = DEFAULT_STEM_KEYPOINTS
-    stem_pairs: tuple[tuple[int, int], ...] = DEFAULT_STEM_PAIRS
-    stem_length_tolerance: float = 0.5  # kalman: a segment off its window median by more than this share is dropped
-    stem_length_floor_m: float = 0.003  # ... but never by less than this
-    max_speed_m_s: float = 1.5  # kalman: measurements implying a faster keypoint are dropped
-    accel_noise_m_s2: float = 20.0  # kalman: white-noise acceleration std of the motion model
-    velocity_time_constant_s: float = 0.15  # kalman: velocity decays with this time constant (damped motion)
-    pixel_noise_px: float = 1.0  # kalman: lateral measurement noise of a keypoint pixel
-    depth_noise_floor_m: float = 0.001  # kalman: added to the stereo RMS(z) of the camera
-    gate_chi2: float = CHI2_3DOF_P999  # kalman: Mahalanobis gate on the innovation
-    associate_gate_px: float = 40.0  # farthest pick-keypoint distance of a target from its predicted pixel
-    scaled_k: float = 3.0  # k of adaptive-scaled: T(z) = max(T, k * RMS(z))
+    depth_sampling: str = spec("nearest-cluster", OneOf(DEPTH_SAMPLINGS),
+                               "nearest-cluster, or median (of the window; 1x1 = the paper's single pixel)")
+    sample_window_px: int = spec(5, Number(1, 99, integer=True, unit="px"),
+                                 "odd side of the depth window around each keypoint pixel")
+    cluster_gap_m: float = spec(0.01, positive("m"), "depths farther apart than this belong to different surfaces")
+    cluster_min_px: int = spec(2, integer(1), "a surface needs this many pixels of the window (1 for a 1x1 window)")
+    temporal_cluster_share: float = spec(0.25, Number(0.0, 1.0, lo_open=True),
+                                         "kalman: the nearest depth cluster over frames needs this share of N")
+    stem_radius_m: float = spec(0.0015, non_negative("m"), "added along the view ray for stem keypoints (0 = none)")
+    stem_keypoints: tuple[int, ...] = spec(DEFAULT_STEM_KEYPOINTS, Seq(integer(0, 7)), "keypoints on the stem axis")
+    stem_pairs: tuple[tuple[int, int], ...] = spec(DEFAULT_STEM_PAIRS, Seq(Seq(integer(0, 7), 2)),
+                                                   "stem segments whose length the kalman rule checks")
+    stem_length_tolerance: float = spec(0.5, positive(), "kalman: a segment off its window median by more than this "
+                                                         "share is dropped")
+    stem_length_floor_m: float = spec(0.003, non_negative("m"), "... but never by less than this")
+    max_speed_m_s: float = spec(1.5, positive("m/s"), "kalman: measurements implying a faster keypoint are dropped")
+    accel_noise_m_s2: float = spec(20.0, positive("m/s^2"), "kalman: white-noise acceleration std of the motion model")
+    velocity_time_constant_s: float = spec(0.15, positive("s"), "kalman: velocity decays with this time constant")
+    pixel_noise_px: float = spec(1.0, non_negative("px"), "kalman: lateral measurement noise of a keypoint pixel")
+    depth_noise_floor_m: float = spec(0.001, non_negative("m"), "kalman: added to the stereo RMS(z) of the camera")
+    gate_chi2: float = spec(CHI2_3DOF_P999, positive(), "kalman: Mahalanobis gate on the innovation")
+    associate_gate_px: float = spec(40.0, positive("px"), "farthest pick-keypoint distance of a target from its "
+                                                          "predicted pixel")
+    scaled_k: float = spec(3.0, positive(), "k of adaptive-scaled: T(z) = max(T, k * RMS(z))")
     rs_temporal: RsTemporalConfig = field(default_factory=RsTemporalConfig)  # alpha, delta, persistence
-    depth_range_m: tuple[float, float] | None = None  # scoring only: keypoints at this true depth (None = all)
+    depth_range_m: tuple[float, float] | None = spec(None, Maybe(DEPTH_RANGE),
+                                                     "scoring only: keypoints at this true depth (None = all)")
 
-    def __post_init__(self) -> None:
-        """Check every field, naming it."""
-        check_frames("frames", self.frames)
-        check_rule("rule", self.rule)
-        check_threshold("threshold_m", self.threshold_m)
-        if self.keypoints not in KEYPOINT_SOURCES:
-            raise LocalizeError("keypoints", self.keypoints, f"choose from {' '.join(KEYPOINT_SOURCES)}")
-        if self.depth_sampling not in DEPTH_SAMPLINGS:
-            raise LocalizeError("depth_sampling", self.depth_sampling, f"choose from {' '.join(DEPTH_SAMPLINGS)}")
-        w = self.sample_window_px
-        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 1 or w % 2 == 0:
-            raise LocalizeError("sample_window_px", w, "must be an odd positive integer")
-        if isinstance(self.cluster_min_px, bool) or not isinstance(self.cluster_min_px, (int, np.integer)) \
-                or self.cluster_min_px < 1:
-            raise LocalizeError("cluster_min_px", self.cluster_min_px, "must be an integer >= 1")
-        for name in ("cluster_gap_m", "max_speed_m_s", "accel_noise_m_s2", "velocity_time_constant_s",
-                     "gate_chi2", "associate_gate_px", "stem_length_tolerance", "scaled_k"):
-            _check(name, getattr(self, name))
-        for name in ("stem_radius_m", "pixel_noise_px", "depth_noise_floor_m", "stem_length_floor_m"):
-            _check(name, getattr(self, name), zero=True)
-        if not 0 < self.temporal_cluster_share <= 1:
-            raise LocalizeError("temporal_cluster_share", self.temporal_cluster_share, "must be in (0, 1]")
+    def check(self) -> None:
         if not isinstance(self.stem_keypoints, tuple) or not isinstance(self.stem_pairs, tuple):
             raise LocalizeError("stem_keypoints", self.stem_keypoints, "stem keypoints and pairs must be tuples")
+        if self.sample_window_px % 2 == 0:
+            raise LocalizeError("sample_window_px", self.sample_window_px, "must be an odd positive integer")
         if self.depth_range_m is not None:
             object.__setattr__(self, "depth_range_m", check_depth_range("depth_range_m", self.depth_range_m))
 

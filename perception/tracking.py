@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from perception.checks import Checked, Number, OneOf, fraction, integer, non_negative, positive, spec
 from perception.errors import ConfigError
 from perception.fusion import median_of_valid
 from perception.keypoints import NUM_KEYPOINTS
@@ -41,41 +42,31 @@ class TrackerError(ConfigError):
 
 
 @dataclass(frozen=True)
-class TrackerConfig:
+class TrackerConfig(Checked):
     """Settings of the keypoint tracker and of the consistency check (pixels unless named otherwise)."""
 
-    method: str = "lk"
-    epsilon_px: float = 3.0  # paper: a frame moving more than this from the previous one is discarded
-    jitter_k: float = 3.0  # jitter threshold in robust stds (1.4826 * MAD) above the median displacement
-    jitter_min_px: float = 1.0  # ... but never closer than this to the median
-    win_size_px: int = 21  # LK window side
-    max_level: int = 3  # LK pyramid levels above the base
-    fb_max_px: float = 1.0  # LK forward-backward error above which a point is lost
-    lk_max_iter: int = 30
-    lk_eps_px: float = 0.01
-    associate_max_px: float = 20.0  # redetect: farthest mean keypoint distance accepted as the same shoot
-    match_radius_px: float = 16.0  # loftr: matches within this radius of a keypoint move it
-    min_matches: int = 3  # loftr: fewer matches near a keypoint lose it
-    loftr_confidence: float = 0.5  # loftr: matches below this confidence are ignored
+    ERROR = TrackerError
+    method: str = spec("lk", OneOf(METHODS), "lk, redetect or loftr")
+    epsilon_px: float = spec(3.0, positive("px"), "paper: a frame moving more than this from the previous one is "
+                                                  "discarded")
+    jitter_k: float = spec(3.0, positive(), "jitter threshold in robust stds (1.4826 * MAD) above the median "
+                                            "displacement")
+    jitter_min_px: float = spec(1.0, non_negative("px"), "... but never closer than this to the median")
+    win_size_px: int = spec(21, Number(3, 301, integer=True, unit="px"), "LK window side (odd)")
+    max_level: int = spec(3, integer(0, 10), "LK pyramid levels above the base")
+    fb_max_px: float = spec(1.0, positive("px"), "LK forward-backward error above which a point is lost")
+    lk_max_iter: int = spec(30, integer(1, 10_000), "LK iterations")
+    lk_eps_px: float = spec(0.01, positive("px"), "LK convergence step")
+    associate_max_px: float = spec(20.0, positive("px"), "redetect: farthest mean keypoint distance accepted as the "
+                                                         "same shoot")
+    match_radius_px: float = spec(16.0, positive("px"), "loftr: matches within this radius of a keypoint move it")
+    min_matches: int = spec(3, integer(1), "loftr: fewer matches near a keypoint lose it")
+    loftr_confidence: float = spec(0.5, fraction(), "loftr: matches below this confidence are ignored")
     loftr_weights: str | Path | None = None  # local LoFTR checkpoint; nothing is ever downloaded
 
-    def __post_init__(self) -> None:
-        """Check every field."""
-        if self.method not in METHODS:
-            raise TrackerError("method", self.method, f"unknown tracking method; choose one of {METHODS}")
-        for field in ("epsilon_px", "jitter_k", "fb_max_px", "lk_eps_px", "associate_max_px", "match_radius_px"):
-            value = getattr(self, field)
-            if not (np.isfinite(value) and value > 0):
-                raise TrackerError(field, value, "must be a finite number > 0")
-        if not (np.isfinite(self.jitter_min_px) and self.jitter_min_px >= 0):
-            raise TrackerError("jitter_min_px", self.jitter_min_px, "must be finite and >= 0")
-        if not 0.0 <= self.loftr_confidence <= 1.0:
-            raise TrackerError("loftr_confidence", self.loftr_confidence, "must be in [0, 1]")
-        if self.win_size_px < 3 or self.win_size_px % 2 == 0:
+    def check(self) -> None:
+        if self.win_size_px % 2 == 0:
             raise TrackerError("win_size_px", self.win_size_px, "must be an odd integer >= 3")
-        for field, low in (("max_level", 0), ("lk_max_iter", 1), ("min_matches", 1)):
-            if getattr(self, field) < low:
-                raise TrackerError(field, getattr(self, field), f"must be an integer >= {low}")
 
 
 class TrackResult(NamedTuple):
