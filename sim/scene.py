@@ -22,7 +22,6 @@ import numpy as np
 
 import sim  # noqa: F401  (MUJOCO_GL)
 from perception.checks import Checked, Flag, Number, integer, spec
-from sim import validate as V
 from sim.aim import AimResult, look_rotation, solve_camera_pose
 from sim.appearance import LightingConfig, add_lights, add_materials, save_textures
 from sim.arm import ARM_CONAFFINITY, CAMERA_NAME, CUTTER_SITE, JOINT_NAMES, ArmConfig, add_arm, build_arm_model
@@ -299,7 +298,7 @@ class Scene:
         """Back to the built state: every cut shoot restored (geometry, collisions, drag, labels), the arm at
         its survey pose; re-seed wind phases and sensor noise."""
         cfg = self.config
-        self.episode_seed = V.non_negative_int("seed", cfg.seed if seed is None else seed)
+        self.episode_seed = int(integer(0).check("seed", cfg.seed if seed is None else seed))
         m = self.model
         m.geom_group[:], m.geom_contype[:], m.geom_conaffinity[:] = self._geom_built
         self.removed[:] = False
