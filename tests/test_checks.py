@@ -80,3 +80,37 @@ def test_flags_come_from_the_declarations():
         with pytest.raises(argparse.ArgumentError) as err:
             p.parse_args(argv)
         assert argv[0] in str(err.value)
+
+
+CONFIGS = [
+    ("sim.tree", "TreeConfig"), ("sim.tree", "RowConfig"), ("sim.wind", "WindConfig"), ("sim.camera", "CameraConfig"),
+    ("sim.arm", "ArmConfig"), ("sim.appearance", "LightingConfig"), ("sim.scene", "SceneConfig"),
+    ("sim.dataset_render", "RenderConfig"), ("harvest.episode", "EpisodeConfig"), ("harvest.ik", "IKConfig"),
+    ("harvest.controller", "ControllerConfig"), ("harvest.survey", "ShootLimits"), ("harvest.gym_env", "HarvestEnvConfig"),
+    ("perception.pipeline", "LocalizeConfig"), ("perception.tracking", "TrackerConfig"),
+    ("perception.rs_temporal", "RsTemporalConfig"), ("perception.detector", "OracleConfig"),
+    ("perception.train.trainer", "TrainConfig"), ("perception.data.augment", "AugmentConfig"),
+    ("perception.data.splits", "SplitConfig"), ("perception.data.labelme", "LabelmeConfig"),
+    ("perception.train.options", "PredictOptions"), ("perception.train.options", "ValOptions"),
+]
+UNDECLARED_OK = {("TrainConfig", "data"), ("TrainConfig", "augment"), ("TrackerConfig", "loftr_weights")}
+
+
+@pytest.mark.parametrize("module, name", CONFIGS, ids=[c[1] for c in CONFIGS])
+def test_every_config_field_is_declared_once(module, name):
+    """Each scalar or list field carries its check (nested configs check themselves), and the default passes it."""
+    import dataclasses
+    import importlib
+
+    cls = getattr(importlib.import_module(module), name)
+    assert issubclass(cls, Checked)
+    for f in dataclasses.fields(cls):
+        check = f.metadata.get("check")
+        default = f.default if f.default is not dataclasses.MISSING else None
+        if check is None:
+            nested = f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory())
+            assert nested or (name, f.name) in UNDECLARED_OK, f"{name}.{f.name} declares no check"
+        else:
+            assert f.metadata.get("help"), f"{name}.{f.name} has no help text"
+            if f.default is not dataclasses.MISSING:
+                check.check(f.name, default)
