@@ -28,7 +28,6 @@ import numpy as np
 from harvest.ik import ArmIK
 from harvest.timing import StageTimer
 from perception.checks import Checked, Number, integer, non_negative, positive, spec
-from sim.arm import CUTTER_SITE
 
 
 @dataclass(frozen=True)
@@ -196,7 +195,7 @@ class ArmController:
         cfg = self.config
         speed = speed_m_s or cfg.approach_speed_m_s
         with self.timer.stage("ik"):
-            p0, _ = self.ik.site_pose(self.q_cmd, CUTTER_SITE)
+            p0, _ = self.ik.site_pose(self.q_cmd, self.ik.cutter_site)
         p_goal = np.asarray(p_goal, float)
         dist = float(np.linalg.norm(p_goal - p0))
         n = max(1, int(math.ceil(max(cfg.min_move_s, 1.875 * dist / speed) * cfg.control_hz)))
@@ -204,7 +203,7 @@ class ArmController:
         for k in range(1, n + 1):
             q_prev = q
             with self.timer.stage("ik"):
-                q = self.ik.iterate(q, approach_point(p0, p_goal, axis, min_jerk(k / n)), axis, CUTTER_SITE,
+                q = self.ik.iterate(q, approach_point(p0, p_goal, axis, min_jerk(k / n)), axis, self.ik.cutter_site,
                                     cfg.ik_iters_per_tick, up=up)
             self.tick(q, (q - q_prev) * cfg.control_hz)
         return n / cfg.control_hz
@@ -221,7 +220,7 @@ class ArmController:
         cfg = self.config
         speed = speed_m_s or cfg.approach_speed_m_s
         with self.timer.stage("ik"):
-            p0, _ = self.ik.site_pose(self.q_cmd, CUTTER_SITE)
+            p0, _ = self.ik.site_pose(self.q_cmd, self.ik.cutter_site)
         target = np.asarray(goal(None), float)
         n = max(1, int(math.ceil(max(cfg.min_move_s, 1.875 * float(np.linalg.norm(target - p0)) / speed)
                                  * cfg.control_hz)))
@@ -234,7 +233,7 @@ class ArmController:
                 return (k - 1) / cfg.control_hz
             q_prev = q
             with self.timer.stage("ik"):
-                q = self.ik.iterate(q, approach_point(p0, target, axis, min_jerk(min(k, n) / n)), axis, CUTTER_SITE,
+                q = self.ik.iterate(q, approach_point(p0, target, axis, min_jerk(min(k, n) / n)), axis, self.ik.cutter_site,
                                     cfg.ik_iters_per_tick, up=up)
             self.tick(q, (q - q_prev) * cfg.control_hz)
         return (n + n_hold) / cfg.control_hz

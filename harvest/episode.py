@@ -51,7 +51,6 @@ from perception.pipeline import (
     predict_reverting,
     single_frame_world,
 )
-from sim.arm import CAMERA_SITE
 from sim.config_dict import config_from_dict
 from sim.keypoints import PICK_INDEX
 from sim.scene import Frame, Scene, SceneConfig
@@ -341,7 +340,7 @@ class Episode:
             view = approach_axis(aim, self.base)
             with self.timer.stage("ik"):
                 res = self.ik.solve(aim - cfg.survey_standoff_m * view, view, q0=self.controller.q_cmd,
-                                    site=CAMERA_SITE, up=np.array([0.0, 0.0, 1.0]))
+                                    site=self.ik.camera_site, up=np.array([0.0, 0.0, 1.0]))
             if not res.converged:
                 continue
             self.controller.move_joints(res.q)
@@ -386,7 +385,7 @@ class Episode:
             q0 = self.controller.q_cmd
             plan = {"axis": axis, "up": up}
             if standoff:
-                obs = self.ik.solve(pick - cfg.standoff_m * axis, axis, q0=q0, site=CAMERA_SITE,
+                obs = self.ik.solve(pick - cfg.standoff_m * axis, axis, q0=q0, site=self.ik.camera_site,
                                     up=np.array([0.0, 0.0, 1.0]), rng=rng)
                 if not obs.converged:
                     return None

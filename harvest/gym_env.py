@@ -25,7 +25,7 @@ from harvest.controller import ArmController
 from harvest.episode import Episode, EpisodeConfig
 from perception.checks import Checked, OneOf, integer, non_negative, positive, spec
 from perception.errors import ConfigError
-from sim.arm import CUTTER_SITE, JOINT_LIMIT_RAD
+from sim.arm import describe_arm
 from sim.keypoints import PICK_INDEX
 from sim.scene import Frame, Scene
 
@@ -64,21 +64,22 @@ class HarvestEnv(gym.Env):
         cam = ep.scene.camera
         h, w = _image_shape(cam)
         self.dt = 1.0 / ep.controller.control_hz
-        hi = np.array(JOINT_LIMIT_RAD, float)
-        lo = -hi
-        self.joint_range = np.stack([lo, hi], 1)
+        desc = describe_arm(ep.scene.arm)  # any arm: its joints, limits and cutter site
+        self.joint_range = np.clip(np.array(desc.joint_range_rad, float), -2 * np.pi, 2 * np.pi)
+        lo, hi = self.joint_range[:, 0], self.joint_range[:, 1]
+        n = desc.dof
         base = np.asarray(ep.scene.arm.base_pos_m, float)
         self.observation_space = spaces.Dict({
             "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
             "depth": spaces.Box(0, 65535, (h, w), np.uint16),  # z16, depth units (mm by default), 0 = no depth
-            "qpos": spaces.Box(lo, hi, (6,), np.float64),
-            "qvel": spaces.Box(-MAX_QVEL_RAD_S, MAX_QVEL_RAD_S, (6,), np.float64),
+            "qpos": spaces.Box(lo, hi, (n,), np.float64),
+            "qvel": spaces.Box(-MAX_QVEL_RAD_S, MAX_QVEL_RAD_S, (n,), np.float64),
             "cutter_pos": spaces.Box(base - REACH_BOUND_M, base + REACH_BOUND_M, (3,), np.float64),  # world, m
             "cutter_quat": spaces.Box(-1.0, 1.0, (4,), np.float64),  # world, w x y z
         })
         if self.config.action == "joint":
             step = ep.controller.max_joint_speed_rad_s * self.dt
-            low = np.r_[np.full(6, -step), 0.0].astype(np.float32)
+            low = np.r_[np.full(n, -step), 0.0].astype(np.float32)
         else:
             step = self.config.cartesian_speed_m_s * self.dt
             low = np.r_[np.full(3, -step), 0.0].astype(np.float32)
@@ -122,10 +123,10 @@ class HarvestEnv(gym.Env):
         ctl, sc, cfg = self.controller, self.scene, self.config
         q_cmd = ctl.q_cmd.copy()
         if cfg.action == "joint":
-            q = np.clip(q_cmd + a[:6], self.joint_range[:, 0], self.joint_range[:, 1])
+            q = np.clip(q_cmd + a[:-1], self.joint_range[:, 0], self.joint_range[:, 1])
         else:
-            p, axis = self.ik.site_pose(q_cmd, CUTTER_SITE)
-            q = self.ik.iterate(q_cmd, p + a[:3], axis, CUTTER_SITE, cfg.episode.controller.ik_iters_per_tick)
+            p, axis = self.ik.site_pose(q_cmd, self.ik.cutter_site)
+            q = self.ik.iterate(q_cmd, p + a[:3], axis, self.ik.cutter_site, cfg.episode.controller.ik_iters_per_tick)
         contacts0 = ctl.contact_events
         ArmController.tick(ctl, q, (q - q_cmd) / self.dt)  # the class's own tick (an expert may route ctl.tick here)
         reward = -cfg.contact_penalty * (ctl.contact_events - contacts0) - cfg.time_cost_per_s * self.dt

@@ -23,18 +23,14 @@ import mujoco
 import numpy as np
 
 from perception.checks import Checked, integer, non_negative, positive, spec
-from sim.arm import CAMERA_SITE, CUTTER_SITE, JOINT_NAMES, ArmConfig, add_arm
-
-ARM_GEOM_PREFIXES: tuple[str, ...] = ("link", "cutter", "d435i")  # moving arm geoms (not pedestal or base)
+from sim.arm import UR5E_READY_Q, ArmConfig, add_arm, describe_arm
 
 # Pointing axis of each IK site in its own frame: the cutter approaches along tool +z, the MuJoCo
-# camera looks along its -z.
-SITE_AXIS = {CUTTER_SITE: (0.0, 0.0, 1.0), CAMERA_SITE: (0.0, 0.0, -1.0)}
-# Secondary ("up") axis: the stem must run along tool y (either sign) to pass between the blades,
-# which are offset along tool x; the camera's image-up is its +y, which is tool -y.
-SITE_UP = {CUTTER_SITE: (0.0, 1.0, 0.0), CAMERA_SITE: (0.0, 1.0, 0.0)}
-# Seed of the ready posture in joint space: elbow up, wrist in front of the shoulder, facing the tree.
-READY_SEED_Q = (math.pi, -1.2, 1.9, -0.7, 1.3, 0.0)
+# camera looks along its -z. Secondary ("up") axis: the stem must run along tool y (either sign) to pass
+# between the blades, which are offset along tool x; the camera's image-up is its +y, which is tool -y.
+CUTTER_AXES = ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0))
+CAMERA_AXES = ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0))
+READY_SEED_Q = UR5E_READY_Q  # the built-in arm's seed of the ready posture (an arm's own: ArmConfig.ready_q_rad)
 
 
 @dataclass(frozen=True)
@@ -119,13 +115,26 @@ class ArmIK:
     def __init__(self, arm: ArmConfig, fovy_deg: float = 43.0, config: IKConfig = IKConfig(),
                  nominal_q: np.ndarray | None = None) -> None:
         self.arm = arm
+        self.desc = describe_arm(arm)
         self.fovy_deg = fovy_deg
         self.config = config
-        self.nominal_q = np.asarray(READY_SEED_Q if nominal_q is None else nominal_q, float)
+        self.nominal_q = np.asarray(self.desc.ready_q_rad if nominal_q is None else nominal_q, float)
         self.rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0x1C]))
         self.set_obstacles([])
         if nominal_q is None:
             self.set_nominal(ready_posture(self))
+
+    @property
+    def cutter_site(self) -> str:
+        return self.desc.cutter_site
+
+    @property
+    def camera_site(self) -> str:
+        return self.desc.camera_site
+
+    def site_axes(self, site: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(pointing axis, up axis) of an IK site in its own frame: the camera's, or the cutter's."""
+        return CAMERA_AXES if site == self.desc.camera_site else CUTTER_AXES
 
     def set_nominal(self, q: np.ndarray) -> None:
         """Posture target and restart centre."""
@@ -138,11 +147,12 @@ class ArmIK:
         self.obstacles = list(obstacles)
         self.model = build_ik_model(self.arm, self.fovy_deg, self.obstacles)
         names = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(self.model.ngeom)]
-        self.arm_geoms = [n for n in names if n and n.startswith(ARM_GEOM_PREFIXES)]
+        moving = set(self.desc.moving_geoms)
+        self.arm_geoms = [n for n in names if n in moving]
         self.configuration = mink.Configuration(self.model, q=self.nominal_q.copy())
         cfg = self.config
         self.limits = [mink.ConfigurationLimit(self.model),
-                       mink.VelocityLimit(self.model, {j: cfg.max_joint_speed_rad_s for j in JOINT_NAMES})]
+                       mink.VelocityLimit(self.model, {j: cfg.max_joint_speed_rad_s for j in self.desc.joint_names})]
         if self.obstacles:
             self.limits.append(mink.CollisionAvoidanceLimit(
                 self.model, geom_pairs=[(self.arm_geoms, [f"obs{i}" for i in range(len(self.obstacles))])],
@@ -155,8 +165,9 @@ class ArmIK:
     def _site_tasks(self, site: str) -> tuple[mink.FrameTask, mink.AxisAlignTask, mink.AxisAlignTask]:
         if site not in self._tasks:
             pos = mink.FrameTask(site, "site", position_cost=1.0, orientation_cost=0.0)
-            axis = mink.AxisAlignTask(site, "site", axis=SITE_AXIS[site], cost=self.config.axis_cost)
-            up = mink.AxisAlignTask(site, "site", axis=SITE_UP[site], cost=self.config.up_cost)
+            axis_dir, up_dir = self.site_axes(site)
+            axis = mink.AxisAlignTask(site, "site", axis=axis_dir, cost=self.config.axis_cost)
+            up = mink.AxisAlignTask(site, "site", axis=up_dir, cost=self.config.up_cost)
             self._tasks[site] = (pos, axis, up)
         return self._tasks[site]
 
@@ -178,11 +189,12 @@ class ArmIK:
         return tasks, up
 
     # ------------------------------------------------------------------ queries
-    def site_pose(self, q: np.ndarray, site: str = CUTTER_SITE) -> tuple[np.ndarray, np.ndarray]:
+    def site_pose(self, q: np.ndarray, site: str | None = None) -> tuple[np.ndarray, np.ndarray]:
         """World position and pointing axis of `site` at joint angles q."""
+        site = site or self.desc.cutter_site
         self.configuration.update(np.asarray(q, float))
         T = self.configuration.get_transform_frame_to_world(site, "site").as_matrix()
-        return T[:3, 3].copy(), T[:3, :3] @ np.asarray(SITE_AXIS[site])
+        return T[:3, 3].copy(), T[:3, :3] @ np.asarray(self.site_axes(site)[0])
 
     def clearance_m(self, q: np.ndarray) -> float:
         """Smallest distance between arm geoms and the obstacle copies at q (inf without obstacles)."""
@@ -215,13 +227,15 @@ class ArmIK:
         """Position error (m), pointing-axis error and up-axis error (rad; 0 without an up goal)."""
         T = self.configuration.get_transform_frame_to_world(site, "site").as_matrix()
         R = T[:3, :3]
-        up_err = 0.0 if up is None else angle_between(R @ np.asarray(SITE_UP[site]), up)
-        return (float(np.linalg.norm(T[:3, 3] - p_goal)), angle_between(R @ np.asarray(SITE_AXIS[site]), axis_goal),
+        axis_dir, up_dir = self.site_axes(site)
+        up_err = 0.0 if up is None else angle_between(R @ np.asarray(up_dir), up)
+        return (float(np.linalg.norm(T[:3, 3] - p_goal)), angle_between(R @ np.asarray(axis_dir), axis_goal),
                 up_err)
 
-    def iterate(self, q: np.ndarray, p_goal: np.ndarray, axis_goal: np.ndarray, site: str = CUTTER_SITE,
+    def iterate(self, q: np.ndarray, p_goal: np.ndarray, axis_goal: np.ndarray, site: str | None = None,
                 iterations: int = 1, up: np.ndarray | None = None) -> np.ndarray:
         """A few IK iterations from q towards the goal (online use by the controller); returns the new q."""
+        site = site or self.desc.cutter_site
         axis_goal = np.asarray(axis_goal, float) / np.linalg.norm(axis_goal)
         tasks, _ = self._set_goal(site, np.asarray(p_goal, float), axis_goal, up)
         self.configuration.update(np.asarray(q, float))
@@ -231,11 +245,12 @@ class ArmIK:
         return self.configuration.q.copy()
 
     def solve(self, p_goal: np.ndarray, axis_goal: np.ndarray, q0: np.ndarray | None = None,
-              site: str = CUTTER_SITE, up: np.ndarray | None = None,
+              site: str | None = None, up: np.ndarray | None = None,
               rng: np.random.Generator | None = None) -> IKResult:
         """Put `site` at p_goal (world, m) with its pointing axis along axis_goal and, if given, its up axis
         towards `up`; an unreachable goal comes back with converged=False (never raised). Restarts draw
         from `rng` (default: the solver's own stream, `self.rng`)."""
+        site = site or self.desc.cutter_site
         cfg = self.config
         rng = self.rng if rng is None else rng
         p_goal = np.asarray(p_goal, float)
@@ -284,7 +299,7 @@ def ready_posture(ik: ArmIK, reach_m: float = 0.45, height_m: float = 0.3) -> np
     yaw = math.radians(ik.arm.base_yaw_deg)
     u = np.array([math.cos(yaw), math.sin(yaw), 0.0])  # the base's DH x axis points at the tree
     p = np.asarray(ik.arm.base_pos_m, float) + reach_m * u + np.array([0.0, 0.0, height_m])
-    res = ik.solve(p, u, q0=np.array(READY_SEED_Q), up=np.array([0.0, 0.0, -1.0]))
+    res = ik.solve(p, u, q0=np.array(ik.desc.ready_q_rad), up=np.array([0.0, 0.0, -1.0]))
     return res.q
 
 

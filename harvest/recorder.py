@@ -37,8 +37,6 @@ from perception.rrd import (
 )
 from sim.keypoints import KEYPOINT_NAMES, PICK_INDEX
 
-ARM_BODIES = ("arm_base", "link1", "link2", "link3", "link4", "link5", "link6", "flange")
-
 
 class EpisodeRecorder:
     """Writes an episode to an .rrd file (deterministic: no log_time column)."""
@@ -72,7 +70,7 @@ class EpisodeRecorder:
             radii.append(m.geom_size[g, 0])
         self.rec.log("world/tree", rr.LineStrips3D(np.array(strips), radii=np.array(radii),
                                                    colors=(120, 85, 50)), static=True)
-        self._arm_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in ARM_BODIES]
+        self._arm_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in scene.arm_desc.chain_bodies]
         shoots = scene.keypoints_world()[:, PICK_INDEX]
         self._wind_point = shoots.mean(axis=0)
 

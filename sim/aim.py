@@ -12,7 +12,7 @@ import mink
 import mujoco
 import numpy as np
 
-from sim.arm import CAMERA_SITE, JOINT_NAMES
+from sim.arm import CAMERA_SITE
 
 
 @dataclass(frozen=True)
@@ -37,25 +37,27 @@ def look_rotation(view_dir: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0
 
 
 def solve_camera_pose(arm_model: mujoco.MjModel, q0: np.ndarray, target_m: np.ndarray, standoff_m: float,
-                      view_dir: np.ndarray, max_iters: int = 400, seed: int = 0) -> AimResult:
+                      view_dir: np.ndarray, max_iters: int = 400, seed: int = 0,
+                      camera_site: str = CAMERA_SITE) -> AimResult:
     """Place the camera site at target - standoff*view_dir, looking along view_dir (mink, restarts on stall)."""
     view_dir = np.asarray(view_dir, float) / np.linalg.norm(view_dir)
     p_goal = np.asarray(target_m, float) - standoff_m * view_dir
     R_goal = look_rotation(view_dir)
     goal = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(R_goal), p_goal)
     cfg = mink.Configuration(arm_model, q=np.asarray(q0, float).copy())
-    task = mink.FrameTask(CAMERA_SITE, "site", position_cost=1.0, orientation_cost=0.5)
+    task = mink.FrameTask(camera_site, "site", position_cost=1.0, orientation_cost=0.5)
     task.set_target(goal)
     posture = mink.PostureTask(arm_model, cost=1e-3)
     posture.set_target(np.asarray(q0, float))
-    limits = [mink.ConfigurationLimit(arm_model), mink.VelocityLimit(arm_model, {j: np.pi for j in JOINT_NAMES})]
+    joints = [mujoco.mj_id2name(arm_model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(arm_model.njnt)]
+    limits = [mink.ConfigurationLimit(arm_model), mink.VelocityLimit(arm_model, {j: np.pi for j in joints if j})]
     rng = np.random.default_rng(seed)
     dt = 0.05
     best = (np.inf, cfg.q.copy(), np.inf, np.inf)
     for it in range(max_iters):
         v = mink.solve_ik(cfg, [task, posture], dt, "daqp", damping=1e-6, limits=limits)
         cfg.integrate_inplace(v, dt)
-        T = cfg.get_transform_frame_to_world(CAMERA_SITE, "site").as_matrix()
+        T = cfg.get_transform_frame_to_world(camera_site, "site").as_matrix()
         pe = float(np.linalg.norm(T[:3, 3] - p_goal))
         ae = float(np.arccos(np.clip((np.trace(R_goal.T @ T[:3, :3]) - 1) / 2, -1, 1)))
         score = pe + 0.1 * ae

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from perception.checks import Checked, Number, Seq, positive, spec
+from perception.checks import Checked, Maybe, Number, Seq, Text, positive, spec
 from perception.errors import ConfigError
 
 # Universal Robots UR5e DH parameters (m, rad), from UR's published table.
@@ -49,12 +50,97 @@ class ArmConfig(Checked):
     camera_offset_m: tuple[float, float, float] = spec((0.0, -0.065, 0.045), Seq(Number(-0.5, 0.5, unit="m"), 3),
                                                        "wrist camera position in the flange frame")
     survey_q_rad: tuple[float, ...] = spec((0.602, -4.453, 2.664, 1.789, -0.969, -3.142),
-                                           Seq(Number(-2 * math.pi, 2 * math.pi, unit="rad"), 6),
-                                           "joint angles of the survey pose (canopy in view)")
+                                           Seq(Number(-2 * math.pi, 2 * math.pi, unit="rad"), min_length=1),
+                                           "joint angles of the survey pose (canopy in view), one per arm joint")
+    mjcf_path: str | None = spec(None, Maybe(Text()),
+                                 "an arm of your own as an MJCF file (attached on the pedestal); none = the built-in "
+                                 "UR5e")
+    cutter_site: str = spec(CUTTER_SITE, Text(), "MJCF arm: site between the blade tips (approach along its +z, "
+                                                 "the stem along its y)")
+    camera_site: str = spec(CAMERA_SITE, Text(), "MJCF arm: site at the wrist camera, oriented like a MuJoCo camera "
+                                                 "(looking along -z, image up +y)")
+    ready_q_rad: tuple[float, ...] | None = spec(None, Maybe(Seq(Number(-2 * math.pi, 2 * math.pi, unit="rad"),
+                                                                 min_length=1)),
+                                                 "IK seed posture, one angle per joint (none: the UR5e's, or the "
+                                                 "survey pose for an MJCF arm)")
 
     def check(self) -> None:
         if self.base_pos_m[2] <= 0:
             raise ConfigError("arm.base_pos_m[2]", self.base_pos_m[2], "must be > 0 (the pedestal top is above ground)")
+        if self.mjcf_path is None and len(self.survey_q_rad) != len(JOINT_NAMES):
+            raise ConfigError("arm.survey_q_rad", self.survey_q_rad,
+                              f"must hold {len(JOINT_NAMES)} joint angles for the built-in UR5e")
+        if self.mjcf_path is not None and not Path(self.mjcf_path).is_file():
+            raise ConfigError("arm.mjcf_path", self.mjcf_path, "no such MJCF file")
+
+
+UR5E_READY_Q = (math.pi, -1.2, 1.9, -0.7, 1.3, 0.0)  # elbow up, wrist in front of the shoulder, facing the tree
+MJCF_PREFIX = "arm/"  # an attached MJCF arm's names in the scene: its joint j1 is arm/j1, its site tip arm/tip
+
+
+def arm_site_names(cfg: ArmConfig) -> tuple[str, str]:
+    """(cutter site, camera site) as named in the scene: an MJCF arm's carry MJCF_PREFIX."""
+    prefix = MJCF_PREFIX if cfg.mjcf_path is not None else ""
+    return prefix + cfg.cutter_site, prefix + cfg.camera_site
+
+
+@dataclass(frozen=True)
+class ArmDescription:
+    """The arm as data: its joints (in control order), limits, sites, camera, moving geoms and body chain."""
+
+    joint_names: tuple[str, ...]
+    joint_range_rad: tuple[tuple[float, float], ...]
+    cutter_site: str
+    camera_site: str
+    camera_name: str
+    moving_geoms: tuple[str, ...]  # the arm's geoms that move with its joints (IK collision avoidance, contacts)
+    chain_bodies: tuple[str, ...]  # base to tool, for drawing
+    ready_q_rad: tuple[float, ...]
+    survey_q_rad: tuple[float, ...]
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+
+def describe_arm(cfg: ArmConfig, arm_model: mujoco.MjModel | None = None) -> ArmDescription:
+    """The ArmDescription of `cfg`, read from its compiled arm-alone model (every arm, built-in or MJCF, alike)."""
+    m = arm_model if arm_model is not None else build_arm_model(cfg)
+    obj = mujoco.mjtObj
+    joints = tuple(mujoco.mj_id2name(m, obj.mjOBJ_JOINT, j) for j in range(m.njnt)
+                   if int(m.jnt_type[j]) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)))
+    cutter, camera = arm_site_names(cfg)
+    for site, field in ((cutter, "arm.cutter_site"), (camera, "arm.camera_site")):
+        if mujoco.mj_name2id(m, obj.mjOBJ_SITE, site) < 0:
+            raise ConfigError(field, site, "no such site on the arm")
+    jids = [mujoco.mj_name2id(m, obj.mjOBJ_JOINT, j) for j in joints]
+    rng = tuple((float(m.jnt_range[j, 0]), float(m.jnt_range[j, 1])) if m.jnt_limited[j] else (-math.inf, math.inf)
+                for j in jids)
+    first = min(int(m.jnt_bodyid[j]) for j in jids)
+    moving = {b for b in range(m.nbody) if _descends(m, b, first)}
+    geoms = tuple(mujoco.mj_id2name(m, obj.mjOBJ_GEOM, g) for g in range(m.ngeom)
+                  if m.geom_bodyid[g] in moving and mujoco.mj_id2name(m, obj.mjOBJ_GEOM, g))
+    tool = int(m.site_bodyid[mujoco.mj_name2id(m, obj.mjOBJ_SITE, cutter)])
+    chain, b = [], tool
+    while b > 0:
+        chain.append(mujoco.mj_id2name(m, obj.mjOBJ_BODY, b))
+        b = int(m.body_parentid[b])
+    survey = tuple(float(x) for x in cfg.survey_q_rad)
+    if len(survey) != len(joints):
+        raise ConfigError("arm.survey_q_rad", cfg.survey_q_rad, f"must hold one angle per arm joint ({len(joints)})")
+    ready = cfg.ready_q_rad if cfg.ready_q_rad is not None else (UR5E_READY_Q if cfg.mjcf_path is None else survey)
+    if len(ready) != len(joints):
+        raise ConfigError("arm.ready_q_rad", cfg.ready_q_rad, f"must hold one angle per arm joint ({len(joints)})")
+    return ArmDescription(joints, rng, cutter, camera, CAMERA_NAME, geoms,
+                          tuple(n for n in reversed(chain) if n), tuple(float(x) for x in ready), survey)
+
+
+def _descends(m: mujoco.MjModel, body: int, ancestor: int) -> bool:
+    while body > 0:
+        if body == ancestor:
+            return True
+        body = int(m.body_parentid[body])
+    return False
 
 
 def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
@@ -75,14 +161,23 @@ def _quat_rx(alpha: float) -> list[float]:
     return [math.cos(alpha / 2), math.sin(alpha / 2), 0.0, 0.0]
 
 
-def add_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> None:
-    """Add pedestal, arm, cutter, wrist camera and position actuators to spec."""
-    wb = spec.worldbody
+def add_pedestal(spec: mujoco.MjSpec, cfg: ArmConfig) -> float:
+    """The pedestal whose top is cfg.base_pos_m; returns the base yaw in rad."""
     bx, by, bz = cfg.base_pos_m
-    yaw = math.radians(cfg.base_yaw_deg)
-    ped = wb.add_body(name="pedestal", pos=[bx, by, 0.0])
+    ped = spec.worldbody.add_body(name="pedestal", pos=[bx, by, 0.0])
     ped.add_geom(name="pedestal_col", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.12, 0.12, bz / 2], pos=[0, 0, bz / 2],
                  rgba=[0.35, 0.35, 0.38, 1], contype=0, conaffinity=0)
+    return math.radians(cfg.base_yaw_deg)
+
+
+def add_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> None:
+    """Add pedestal, arm, cutter, wrist camera and position actuators to spec (the UR5e, or cfg.mjcf_path)."""
+    if cfg.mjcf_path is not None:
+        attach_mjcf_arm(spec, cfg, fovy_deg)
+        return
+    wb = spec.worldbody
+    bx, by, bz = cfg.base_pos_m
+    yaw = add_pedestal(spec, cfg)
     base = wb.add_body(name="arm_base", pos=[bx, by, bz], quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
     base.add_geom(name="arm_base_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.075, 0.04], pos=[0, 0, 0.04],
                   rgba=[0.6, 0.62, 0.65, 1], contype=0, conaffinity=0, mass=4.0)
@@ -138,6 +233,47 @@ def add_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> None:
                           ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE,
                           forcerange=[-MAX_TORQUE_NM[k], MAX_TORQUE_NM[k]],
                           forcelimited=mujoco.mjtLimited.mjLIMITED_TRUE)
+
+
+def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> None:
+    """Attach the MJCF arm of cfg.mjcf_path on a pedestal at cfg.base_pos_m (yawed by base_yaw_deg) with
+    MjSpec.attach, its names prefixed MJCF_PREFIX: its geoms get the arm's contact convention (touch the tree,
+    not each other), its bodies gravity compensation, its own actuators are replaced by position servos
+    act_<joint> (gains kp/kv[0]), and a MuJoCo camera is added at the camera site."""
+    try:
+        child = mujoco.MjSpec.from_file(str(cfg.mjcf_path))
+    except Exception as exc:  # MuJoCo's parser raises ValueError with the line, or other errors for bad files
+        raise ConfigError("arm.mjcf_path", cfg.mjcf_path, f"is not a loadable MJCF file: {exc}") from None
+    child.compiler.degree = False
+    for act in list(child.actuators):
+        child.delete(act)
+    for geom in child.geoms:
+        geom.contype, geom.conaffinity = ARM_CONTYPE, ARM_CONAFFINITY
+    for body in child.bodies:  # gravity compensated, as the built-in arm's servos are (a real arm's controller)
+        if body.name != "world":
+            body.gravcomp = 1.0
+    bx, by, bz = cfg.base_pos_m
+    yaw = add_pedestal(spec, cfg)
+    frame = spec.worldbody.add_frame(pos=[bx, by, bz], quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+    spec.attach(child, frame=frame, prefix=MJCF_PREFIX)
+    cutter, camera = arm_site_names(cfg)
+    site = spec.site(camera)
+    if site is None:
+        raise ConfigError("arm.camera_site", cfg.camera_site, f"no such site in {cfg.mjcf_path}")
+    if spec.site(cutter) is None:
+        raise ConfigError("arm.cutter_site", cfg.cutter_site, f"no such site in {cfg.mjcf_path}")
+    site.parent.add_camera(name=CAMERA_NAME, pos=list(site.pos), quat=list(site.quat), fovy=fovy_deg)
+    kp, kv = cfg.kp_nm_per_rad[0], cfg.kv_nms_per_rad[0]
+    for joint in spec.joints:
+        if joint.type not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE) or not joint.name:
+            continue
+        limited = joint.limited == mujoco.mjtLimited.mjLIMITED_TRUE or (
+            joint.limited == mujoco.mjtLimited.mjLIMITED_AUTO and joint.range[1] > joint.range[0])
+        lo, hi = (joint.range[0], joint.range[1]) if limited else (-2 * math.pi, 2 * math.pi)
+        spec.add_actuator(name=f"act_{joint.name}", target=joint.name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                          gaintype=mujoco.mjtGain.mjGAIN_FIXED, biastype=mujoco.mjtBias.mjBIAS_AFFINE,
+                          gainprm=[kp] + [0] * 9, biasprm=[0, -kp, -kv] + [0] * 7, ctrlrange=[lo, hi],
+                          ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE)
 
 
 def build_arm_model(cfg: ArmConfig, fovy_deg: float = 43.0) -> mujoco.MjModel:

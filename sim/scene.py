@@ -24,7 +24,7 @@ import sim  # noqa: F401  (MUJOCO_GL)
 from perception.checks import Checked, Flag, Number, integer, spec
 from sim.aim import AimResult, look_rotation, solve_camera_pose
 from sim.appearance import LightingConfig, add_lights, add_materials, save_textures
-from sim.arm import ARM_CONAFFINITY, CAMERA_NAME, CUTTER_SITE, JOINT_NAMES, ArmConfig, add_arm, build_arm_model
+from sim.arm import ARM_CONAFFINITY, CAMERA_NAME, ArmConfig, add_arm, build_arm_model, describe_arm
 from sim.camera import CameraConfig, CameraIntrinsics, camera_pose, configure_mujoco_camera, project
 from sim.config_dict import config_from_dict
 from sim.depth_noise import D435DepthNoise
@@ -182,6 +182,7 @@ class Scene:
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
         self.arm_model = build_arm_model(cfg.arm, self.intrinsics.fovy_deg)
+        self.arm_desc = describe_arm(cfg.arm, self.arm_model)  # joints, sites, limits: the arm as data
         self._index()
         self._renderer: mujoco.Renderer | None = None
         self.reset()
@@ -278,16 +279,17 @@ class Scene:
         self.drag_plate = np.array([e.kind == "plate" for e in drag])
         self.drag_root = m.body_rootid[self.drag_body]
         self._drag_bodies, self._drag_slot = np.unique(self.drag_body, return_inverse=True)  # element -> body slot
-        self.arm_qadr = np.array([m.jnt_qposadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINT_NAMES])
-        self.arm_dofadr = np.array([m.jnt_dofadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, j)] for j in JOINT_NAMES])
-        self.arm_actuators = np.array([name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, f"act_{j}") for j in JOINT_NAMES])
+        joints = self.arm_desc.joint_names
+        self.arm_qadr = np.array([m.jnt_qposadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, j)] for j in joints])
+        self.arm_dofadr = np.array([m.jnt_dofadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, j)] for j in joints])
+        self.arm_actuators = np.array([name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, f"act_{j}") for j in joints])
         self.cam_id = name2id(mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
         self.free_cam_id = name2id(mujoco.mjtObj.mjOBJ_CAMERA, FREE_CAMERA)
         self.free_cam_mocap = m.body_mocapid[name2id(mujoco.mjtObj.mjOBJ_BODY, "free_cam_body")]
         self.tree_geom_mask = np.zeros(m.ngeom, dtype=bool)
         self.tree_geom_mask[self.tree_geom_ids] = True
         self.drag_shoot = np.array([self.geom_shoot[name2id(mujoco.mjtObj.mjOBJ_GEOM, e.geom)] for e in drag])
-        self.cutter_site = name2id(mujoco.mjtObj.mjOBJ_SITE, CUTTER_SITE)
+        self.cutter_site = name2id(mujoco.mjtObj.mjOBJ_SITE, self.arm_desc.cutter_site)
         self.removed = np.zeros(len(self.shoot_ids), dtype=bool)
         self.drag_active = np.ones(len(drag), dtype=bool)
         # As built: what remove_shoot changes and reset restores.
@@ -494,7 +496,8 @@ class Scene:
             view_dir = target - base
             view_dir[2] = 0.25 * view_dir[2]
         q0 = self.data.qpos[self.arm_qadr].copy()
-        res = solve_camera_pose(self.arm_model, q0, target, standoff_m, view_dir, seed=self.episode_seed)
+        res = solve_camera_pose(self.arm_model, q0, target, standoff_m, view_dir, seed=self.episode_seed,
+                                camera_site=self.arm_desc.camera_site)
         self.set_arm_q(res.q)
         return res
 

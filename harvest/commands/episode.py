@@ -67,6 +67,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tolerance-m", type=float, default=0.01, metavar="M", help=FLAGS_HELP["tolerance_m"])
     p.add_argument("--approach", **flag(EpisodeConfig, "approach", FLAGS_HELP["approach"]))
     p.add_argument("--observe", **flag(EpisodeConfig, "observe", FLAGS_HELP["observe"]))
+    p.add_argument("--arm", type=Path, default=None, metavar="FILE.xml",
+                   help="an arm of your own as MJCF, attached on the pedestal in place of the built-in UR5e "
+                        "(docs/harvest.md: the cutter and camera site conventions)")
+    p.add_argument("--cutter-site", default=None, metavar="NAME", help="--arm: the site between the blade tips")
+    p.add_argument("--camera-site", default=None, metavar="NAME", help="--arm: the wrist camera's site")
     p.add_argument("--out", type=Path, default=Path("runs/episode"), help=FLAGS_HELP["out"])
     p.add_argument("--no-rrd", action="store_true", help=FLAGS_HELP["no_rrd"])
     p.add_argument("--overwrite", action="store_true", help=FLAGS_HELP["overwrite"])
@@ -106,11 +111,39 @@ def build_episode_config(args: argparse.Namespace):
         if exc.field in ("--seed", "--wind-speed", "config"):
             raise
         raise ConfigError("--config", f"{args.config}: {exc.field}", str(exc)) from None
+    scene = with_arm(scene, args)
     loc = LocalizeConfig(frames=args.frames, threshold_m=args.threshold_m, rule=args.fusion)
     return EpisodeConfig(scene=scene, detector=detector, localization=loc, targets=args.targets,
                          time_budget_s=args.time_budget_s, standoff_m=args.standoff_m,
                          cut_tolerance_m=args.tolerance_m, localization_tolerance_m=args.tolerance_m,
                          approach=args.approach, observe=args.observe)
+
+
+def with_arm(scene, args: argparse.Namespace):
+    """The scene with --arm FILE.xml (and its --cutter-site / --camera-site) in place of the built-in arm; the
+    survey pose defaults to all zeros unless the config file gives one of the right length."""
+    import dataclasses
+
+    import mujoco
+
+    if args.arm is None:
+        for name in ("cutter_site", "camera_site"):
+            if getattr(args, name) is not None:
+                raise ConfigError(f"--{name.replace('_', '-')}", getattr(args, name), "needs --arm FILE.xml")
+        return scene
+    if not args.arm.is_file():
+        raise ConfigError("--arm", str(args.arm), "no such MJCF file")
+    try:
+        dof = sum(1 for j in mujoco.MjSpec.from_file(str(args.arm)).joints
+                  if j.type in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE))
+    except Exception as exc:  # MuJoCo's parser names the line
+        raise ConfigError("--arm", str(args.arm), f"is not a loadable MJCF file: {exc}") from None
+    arm = scene.arm
+    survey = arm.survey_q_rad if arm.mjcf_path is not None and len(arm.survey_q_rad) == dof else (0.0,) * dof
+    arm = dataclasses.replace(arm, mjcf_path=str(args.arm), survey_q_rad=survey,
+                              cutter_site=args.cutter_site or arm.cutter_site,
+                              camera_site=args.camera_site or arm.camera_site)
+    return dataclasses.replace(scene, arm=arm)
 
 
 def summary_table(report: dict) -> str:
