@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harvest.ik import ArmIK
 from harvest.timing import StageTimer
 from perception.checks import Checked, Number, integer, non_negative, positive, spec
+from sim.ik import ArmIK
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,10 @@ class ControllerConfig(Checked):
     settle_speed_rad_s: float = spec(0.02, positive("rad/s"), "settled: every joint slower than this ...")
     settle_error_rad: float = spec(1e-3, positive("rad"), "... and this close to its command")
     settle_max_s: float = spec(0.1, non_negative("s"), "longest wait for settling")
+    cut_ready_m: float = spec(0.0015, positive("m", 0.05), "before the cut: settled once the cutter is this close "
+                              "to its goal ...")
+    cut_settle_max_s: float = spec(0.1, non_negative("s"), "... or after this long (the servos' lag decays with "
+                                   "kv / kp = 0.2 s)")
 
 
 def _charged(kind: str):
@@ -239,14 +243,18 @@ class ArmController:
         return (n + n_hold) / cfg.control_hz
 
     @_charged("settle")
-    def settle(self, max_s: float | None = None) -> float:
-        """Hold until every joint is slow and at its command (or max_s passes); returns the time taken."""
+    def settle(self, max_s: float | None = None, at_m: np.ndarray | None = None) -> float:
+        """Hold until every joint is slow and at its command - or, with `at_m`, until the cutter is within
+        `cut_ready_m` of that point - or max_s passes; returns the time taken."""
         cfg = self.config
-        limit = cfg.settle_max_s if max_s is None else max_s
+        limit = (cfg.settle_max_s if at_m is None else cfg.cut_settle_max_s) if max_s is None else max_s
         t0 = self.scene.time
         dof = self.scene.arm_dofadr
         while self.scene.time - t0 < limit:
-            if (np.max(np.abs(self.scene.data.qvel[dof])) < cfg.settle_speed_rad_s
+            if at_m is not None:
+                if float(np.linalg.norm(self.cutter_pos() - at_m)) <= cfg.cut_ready_m:
+                    break
+            elif (np.max(np.abs(self.scene.data.qvel[dof])) < cfg.settle_speed_rad_s
                     and np.max(np.abs(self.q - self.q_cmd)) < cfg.settle_error_rad):
                 break
             self.tick(self.q_cmd)

@@ -35,7 +35,6 @@ import numpy as np
 
 from harvest.controller import ArmController, ControllerConfig
 from harvest.detectors import build_detector, resolve_detector
-from harvest.ik import ArmIK, Capsule, IKConfig, approach_axis, segment_point_distance
 from harvest.survey import Candidate, ShootLimits, implausible_shoot, merge_candidates
 from harvest.timing import StageTimer
 from perception.checks import Checked, Flag, Number, OneOf, Seq, Text, fraction, integer, non_negative, positive, spec
@@ -52,6 +51,7 @@ from perception.pipeline import (
     single_frame_world,
 )
 from sim.config_dict import config_from_dict
+from sim.ik import ArmIK, Capsule, IKConfig, approach_axis, segment_point_distance
 from sim.keypoints import PICK_INDEX
 from sim.scene import Frame, Scene, SceneConfig
 
@@ -552,7 +552,7 @@ class Episode:
             pick = self._servo_pick
         else:
             self.controller.move_linear(pick, plan["axis"], up=plan["up"])
-            self.controller.settle()
+            self.controller.settle(at_m=pick)
         self._set_state(State.CUT)
         res.cut_attempted = True
         res.contacts = self.controller.contact_events - contacts0
