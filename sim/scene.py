@@ -22,7 +22,7 @@ import numpy as np
 
 import sim  # noqa: F401  (MUJOCO_GL)
 from perception.checks import Checked, Flag, Number, integer, spec
-from sim.aim import AimResult, look_rotation, solve_camera_pose
+from sim.aim import AimResult, aim_camera, look_rotation
 from sim.appearance import LightingConfig, add_lights, add_materials, save_textures
 from sim.arm import ARM_CONAFFINITY, CAMERA_NAME, ArmConfig, add_arm, build_arm_model, describe_arm
 from sim.camera import CameraConfig, CameraIntrinsics, camera_pose, configure_mujoco_camera, project
@@ -496,8 +496,8 @@ class Scene:
             view_dir = target - base
             view_dir[2] = 0.25 * view_dir[2]
         q0 = self.data.qpos[self.arm_qadr].copy()
-        res = solve_camera_pose(self.arm_model, q0, target, standoff_m, view_dir, seed=self.episode_seed,
-                                camera_site=self.arm_desc.camera_site)
+        res = aim_camera(self.config.arm, self.intrinsics.fovy_deg, q0, target, standoff_m, view_dir,
+                         seed=self.episode_seed)
         self.set_arm_q(res.q)
         return res
 

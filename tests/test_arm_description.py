@@ -92,8 +92,8 @@ def test_a_7dof_mjcf_arm_is_attached_described_and_solved(arm7):
 
     import mujoco
 
-    from harvest.ik import ArmIK
     from sim.arm import describe_arm
+    from sim.ik import ArmIK
     from sim.scene import Scene, SceneConfig
 
     cfg = _cfg(arm7)

@@ -98,8 +98,8 @@ def test_reused_scene_must_match_the_config():
 
 def test_ik_restarts_draw_from_the_stream_they_are_given():
     """An unreachable goal forces restarts: with a stream of its own (the scorer's) the arm's stays untouched."""
-    from harvest.ik import ArmIK, IKConfig
     from sim.arm import ArmConfig
+    from sim.ik import ArmIK, IKConfig
 
     cfg = IKConfig(max_iters=60, restart_every=20)
     ik = ArmIK(ArmConfig(), config=cfg)

@@ -1,11 +1,11 @@
-"""harvest.ik: 50 random reachable cutter poses within 1 mm; unreachable targets are reported, not raised."""
+"""sim.ik: 50 random reachable cutter poses within 1 mm; unreachable targets are reported, not raised."""
 
 import numpy as np
 import pytest
 
 import sim  # noqa: F401
-from harvest.ik import ArmIK, Capsule, approach_axis
 from sim.arm import CAMERA_SITE, ArmConfig
+from sim.ik import ArmIK, Capsule, approach_axis
 
 
 @pytest.fixture(scope="module")

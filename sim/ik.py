@@ -1,4 +1,4 @@
-"""Inverse kinematics of the harvesting arm on mink: cutter (or camera) position plus one pointing axis.
+"""Inverse kinematics of the arm on mink, the one IK (harvest approaches and camera aiming): site position + axis.
 
 The solver works on a small model of its own: the arm of `sim.arm` plus *static copies* of the
 branches near the current target (capsules frozen at the pose they had when `set_obstacles` was
