@@ -27,7 +27,7 @@ import numpy as np
 
 from harvest.timing import StageTimer
 from perception.checks import Checked, Number, integer, non_negative, positive, spec
-from harvest.ik import ArmIK
+from sim.ik import ArmIK
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,7 @@ from perception.pipeline import (
     single_frame_world,
 )
 from sim.config_dict import config_from_dict
-from harvest.ik import ArmIK, Capsule, IKConfig, approach_axis, segment_point_distance
+from sim.ik import ArmIK, Capsule, IKConfig, approach_axis, segment_point_distance
 from sim.keypoints import PICK_INDEX
 from sim.scene import Frame, Scene, SceneConfig
 
