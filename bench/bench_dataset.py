@@ -1,6 +1,6 @@
 """Images rendered and labelled per second at 640x480, and the share of time spent rendering vs labelling.
 
-Renders N views with `sim.dataset_render.render_views` (a new tree every --per-tree images) and splits
+Renders N views with `harvest.dataset_render.render_views` (a new tree every --per-tree images) and splits
 each image's time into: render (tree building, physics for the wind phase, domain randomisation,
 the RGB / depth / segmentation passes, fog) and label (ground truth from the z-buffer and
 segmentation, boxes, Instances). Optionally also times DatasetWriter's PNG writing. No assertions.
@@ -19,7 +19,7 @@ import sim  # noqa: F401
 
 def main() -> None:
     """Parse arguments, render, print one table."""
-    from sim.dataset_render import RenderConfig, render_views
+    from harvest.dataset_render import RenderConfig, render_views
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--images", type=int, default=40)

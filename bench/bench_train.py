@@ -28,8 +28,8 @@ import sim  # noqa: F401
 
 
 def render_small(out: Path, images: int, seed: int, split: tuple[float, float, float]) -> Path:
+    from harvest.dataset_render import RenderConfig, render_dataset
     from perception.data.splits import SplitConfig
-    from sim.dataset_render import RenderConfig, render_dataset
 
     render_dataset(RenderConfig(images=images, seed=seed, images_per_tree=max(images // 4, 1)), out,
                    splits=SplitConfig(*split))

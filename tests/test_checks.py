@@ -85,7 +85,7 @@ def test_flags_come_from_the_declarations():
 CONFIGS = [
     ("sim.tree", "TreeConfig"), ("sim.tree", "RowConfig"), ("sim.wind", "WindConfig"), ("sim.camera", "CameraConfig"),
     ("sim.arm", "ArmConfig"), ("sim.appearance", "LightingConfig"), ("sim.scene", "SceneConfig"),
-    ("sim.dataset_render", "RenderConfig"), ("harvest.episode", "EpisodeConfig"), ("sim.ik", "IKConfig"),
+    ("harvest.dataset_render", "RenderConfig"), ("harvest.episode", "EpisodeConfig"), ("sim.ik", "IKConfig"),
     ("harvest.controller", "ControllerConfig"), ("harvest.survey", "ShootLimits"), ("harvest.gym_env", "HarvestEnvConfig"),
     ("perception.pipeline", "LocalizeConfig"), ("perception.tracking", "TrackerConfig"),
     ("perception.rs_temporal", "RsTemporalConfig"), ("perception.detector", "OracleConfig"),

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import sim  # noqa: F401  (MUJOCO_GL before mujoco)
-from sim.dataset_render import RenderConfig, add_fog, labelled_shoots, render_dataset, render_views
+from harvest.dataset_render import RenderConfig, add_fog, labelled_shoots, render_dataset, render_views
 from sim.ground_truth import MAX_RADIUS_PX, MIN_RADIUS_PX, NEIGHBOURHOOD_M, OCCLUDED_HIDDEN
 
 # Close views with occluders and fog switched on often, so a few images exercise every branch.

@@ -39,3 +39,11 @@ def test_importing_every_perception_module_leaves_mujoco_out():
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert run.returncode == 0, run.stdout + run.stderr
     assert len(MODULES) > 30
+
+
+def test_sim_imports_nothing_from_harvest():
+    """Data flows one way: the simulator produces perception's vocabulary and never reaches up into harvest."""
+    sim_dir = PERCEPTION.parent / "sim"
+    offenders = {str(p.relative_to(sim_dir.parent)): sorted(_imported_roots(p) & {"harvest"})
+                 for p in sim_dir.rglob("*.py")}
+    assert {k: v for k, v in offenders.items() if v} == {}

@@ -14,8 +14,8 @@ torch.set_num_threads(1)
 
 
 def _render(out: Path, seed: int) -> Path:
+    from harvest.dataset_render import RenderConfig, render_dataset
     from perception.data.splits import SplitConfig
-    from sim.dataset_render import RenderConfig, render_dataset
 
     render_dataset(RenderConfig(images=2, seed=seed, images_per_tree=2, distance_m=(0.4, 0.8)), out,
                    splits=SplitConfig(0.5, 0.5, 0.0))

@@ -16,8 +16,8 @@ torch.set_num_threads(1)
 
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory) -> Path:
+    from harvest.dataset_render import RenderConfig, render_dataset
     from perception.data.splits import SplitConfig
-    from sim.dataset_render import RenderConfig, render_dataset
 
     out = tmp_path_factory.mktemp("data")
     render_dataset(RenderConfig(images=4, seed=23, images_per_tree=4, distance_m=(0.4, 0.8)), out,

@@ -15,8 +15,8 @@ STEPS = 80
 
 @pytest.fixture(scope="module")
 def batch():
+    from harvest.dataset_render import RenderConfig, render_views
     from perception.train.dataset import prepare_image, targets_tensor, to_tensor
-    from sim.dataset_render import RenderConfig, render_views
 
     views = list(render_views(RenderConfig(images=4, seed=7, images_per_tree=4, distance_m=(0.35, 0.7),
                                            occluder_probability=0.0, fog_probability=0.0)))

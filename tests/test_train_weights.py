@@ -26,8 +26,8 @@ FLOOR_MAP50_K = 0.5
 @pytest.fixture(scope="module")
 def fresh_test_set(tmp_path_factory) -> Path:
     """A small test split rendered now, from seeds no training run used."""
+    from harvest.dataset_render import RenderConfig, render_dataset
     from perception.data.splits import SplitConfig
-    from sim.dataset_render import RenderConfig, render_dataset
 
     out = tmp_path_factory.mktemp("fresh")
     render_dataset(RenderConfig(images=16, seed=424242, images_per_tree=8), out, splits=SplitConfig(0.0, 0.0, 1.0))

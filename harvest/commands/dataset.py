@@ -15,8 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from harvest.dataset_render import RenderConfig
 from perception.checks import flag
-from sim.dataset_render import RenderConfig
 from sim.errors import ConfigError
 
 IMGSZ = re.compile(r"^(\d+)x(\d+)$")
@@ -88,8 +88,8 @@ def _splits(args: argparse.Namespace):
 
 def run_render(args: argparse.Namespace) -> int:
     """Render, label and write the dataset; print the summary."""
+    from harvest.dataset_render import render_dataset
     from perception.data.summary import format_summary
-    from sim.dataset_render import render_dataset
 
     if args.images is None or args.out is None:
         raise ConfigError("--images/--out", None, "rendering needs --images N and --out DIR")
