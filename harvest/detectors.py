@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from perception.detector import Detector
+from perception.detector import Detector, GroundTruth
 from perception.ecs_tea_detector import DEFAULT_WEIGHTS as ECS_TEA_WEIGHTS
 from perception.localize import DETECTORS, make_detector
 from sim.errors import ConfigError
@@ -29,6 +29,7 @@ def resolve_detector(name: str | None) -> str:
     return name
 
 
-def build_detector(name: str, seed: int, pixel_noise_px: float = 1.0, miss_rate: float = 0.0) -> Detector:
-    """A ready detector for a resolved name."""
-    return make_detector(name, pixel_noise_px=pixel_noise_px, miss_rate=miss_rate, seed=seed)
+def build_detector(name: str, seed: int, pixel_noise_px: float = 1.0, miss_rate: float = 0.0,
+                   truth: GroundTruth | None = None) -> Detector:
+    """A ready detector for a resolved name (the oracle with the ground-truth stream `truth`)."""
+    return make_detector(name, pixel_noise_px=pixel_noise_px, miss_rate=miss_rate, seed=seed, truth=truth)

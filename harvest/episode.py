@@ -195,30 +195,11 @@ class TimedRecorder:
         return timed
 
 
-class FrameContext(Mapping):
-    """A detector's per-frame context {"index", "shoots"}; "shoots" (the ground truth) is built on first access."""
-
-    def __init__(self, frame: Frame, index: int) -> None:
-        self._frame, self._index, self._shoots = frame, index, None
-
-    def __getitem__(self, key: str):
-        if key == "index":
-            return self._index
-        if key == "shoots":
-            if self._shoots is None:
-                truth = self._frame.truth
-                self._shoots = truth.to_json() if truth is not None else []
-            return self._shoots
-        raise KeyError(key)
-
-    def __contains__(self, key: object) -> bool:  # without building the ground truth
-        return key in ("index", "shoots")
-
-    def __iter__(self):
-        return iter(("index", "shoots"))
-
-    def __len__(self) -> int:
-        return 2
+def frame_truth(context: Mapping) -> list[dict]:
+    """The oracle's ground-truth stream in an episode: the true shoots of the captured frame a context names,
+    computed only when the oracle asks (ECS-Tea never does, so its frames cost no ground truth)."""
+    truth = context["frame"].truth
+    return truth.to_json() if truth is not None else []
 
 
 class Episode:
@@ -251,7 +232,7 @@ class Episode:
         self.intr = Intrinsics.from_json(sc.intrinsics.to_json(cfg.scene.camera))
         self.camera = CameraModel.from_json(sc.intrinsics.to_json(cfg.scene.camera))
         detector = build_detector(self.detector_name, cfg.scene.seed, cfg.oracle_pixel_noise_px,
-                                  cfg.oracle_miss_rate)
+                                  cfg.oracle_miss_rate, truth=frame_truth)  # the oracle's ground-truth stream
         self.rs_filter = None
         if cfg.localization.rule == "rs-temporal":
             from perception.rs_temporal import RsTemporalFilter
@@ -282,10 +263,10 @@ class Episode:
         return frame
 
     @staticmethod
-    def context(frame: Frame, index: int) -> Mapping:
-        """What the detector gets beside the image: the frame index and (for the oracle) the ground truth, computed
-        only if the detector reads it (ECS-Tea never does, so its frames cost no ground truth)."""
-        return FrameContext(frame, index)
+    def context(frame: Frame, index: int) -> dict:
+        """What the detector gets beside the image: the frame index (and, for the oracle's ground-truth stream
+        `frame_truth`, the captured frame; no detector reads it)."""
+        return {"index": index, "frame": frame}
 
     def reacquire_gate_m(self) -> float:
         """Gate around the survey's pick point for re-acquiring a target: grows with the expected sway."""

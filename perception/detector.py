@@ -8,7 +8,7 @@ would see, so that tracking, fusion and metrics can be studied apart from detect
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,13 +74,21 @@ def _shoot_array(shoot: Mapping[str, Any], field: str, shape: tuple[int, ...]) -
     return value
 
 
+GroundTruth = Callable[[Mapping[str, Any]], Sequence[Mapping[str, Any]]]  # frame context -> its true shoots
+
+
 class OracleDetector(Detector):
     """Ground-truth keypoints plus Gaussian pixel noise and random misses, honouring visibility."""
 
-    def __init__(self, config: OracleConfig = OracleConfig(), image_size_px: tuple[int, int] | None = None) -> None:
-        """``image_size_px`` = (width, height) is used when ``detect`` gets no image."""
+    def __init__(self, config: OracleConfig = OracleConfig(), image_size_px: tuple[int, int] | None = None,
+                 truth: GroundTruth | None = None) -> None:
+        """``image_size_px`` = (width, height) is used when ``detect`` gets no image. ``truth`` is the ground-truth
+        stream, given at construction: it maps a frame's context to that frame's ground-truth shoots
+        (ground_truth.json entries). Without it the context itself must carry them as "shoots" (a recording's
+        frames with their ground_truth.json entry as meta)."""
         self.config = config
         self.image_size_px = image_size_px
+        self.truth = truth
 
     def _size(self, rgb: np.ndarray | None) -> tuple[int, int]:
         """Image (width, height) from the frame, else from the constructor."""
@@ -94,13 +102,21 @@ class OracleDetector(Detector):
         return self.image_size_px
 
     def detect(self, rgb: np.ndarray | None, context: Mapping[str, Any] | None = None) -> list[Detection]:
-        """Detect the shoots of ``context``, one ground_truth.json frame entry (needs "index" and "shoots")."""
-        if context is None or "shoots" not in context or "index" not in context:
+        """Detect the true shoots of the frame ``context`` describes (its "index" seeds the noise): from the
+        ground-truth stream given at construction, else from the context's own "shoots"."""
+        if context is None or "index" not in context:
             raise DetectorError("context", None if context is None else sorted(context),
-                                "the oracle needs the ground_truth.json frame entry with 'index' and 'shoots'")
+                                "the oracle needs the frame's context with its 'index'")
+        if self.truth is not None:
+            shoots = self.truth(context)
+        elif "shoots" in context:
+            shoots = context["shoots"]
+        else:
+            raise DetectorError("truth", None, "the oracle needs ground truth: build it with truth=... or give "
+                                               "frames whose context holds their ground_truth.json 'shoots'")
         width, height = self._size(rgb)
         return [d for d in (self._detect_shoot(s, int(context["index"]), width, height)
-                            for s in context["shoots"]) if d is not None]
+                            for s in shoots) if d is not None]
 
     def _detect_shoot(self, shoot: Mapping[str, Any], frame_index: int, width: int,
                       height: int) -> Detection | None:

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from perception.detector import Detection, Detector, OracleConfig, OracleDetector
+from perception.detector import Detection, Detector, GroundTruth, OracleConfig, OracleDetector
 from perception.keypoints import NUM_KEYPOINTS
 from perception.metrics3d import DEFAULT_OKS_K, keypoint_errors_mm, oks, shoot_scale_mm
 from perception.pipeline import (
@@ -54,11 +54,13 @@ MATCH_GATE_PX = 20.0  # farthest mean keypoint distance at which a detection is 
 
 
 def make_detector(name: str = "oracle", *, pixel_noise_px: float = 1.0, miss_rate: float = 0.0,
-                  seed: int = 0, weights: str | Path | None = None) -> Detector:
-    """A detector by name (``DETECTORS``): ``oracle`` = ground truth + Gaussian pixel noise and misses;
-    ``ecs-tea`` = the trained model of ``weights`` (default: the shipped assets/weights/ecs-tea.pt)."""
+                  seed: int = 0, weights: str | Path | None = None, truth: GroundTruth | None = None) -> Detector:
+    """A detector by name (``DETECTORS``): ``oracle`` = ground truth (the ``truth`` stream, or the frames'
+    ground_truth.json entries) + Gaussian pixel noise and misses; ``ecs-tea`` = the trained model of
+    ``weights`` (default: the shipped assets/weights/ecs-tea.pt), which never sees ground truth."""
     if name == "oracle":
-        return OracleDetector(OracleConfig(pixel_noise_px=pixel_noise_px, miss_rate=miss_rate, seed=seed))
+        return OracleDetector(OracleConfig(pixel_noise_px=pixel_noise_px, miss_rate=miss_rate, seed=seed),
+                              truth=truth)
     if name == "ecs-tea":
         from perception.ecs_tea_detector import DEFAULT_WEIGHTS, EcsTeaDetector
 

@@ -184,17 +184,24 @@ def _toml_lines(data: dict, prefix: str = "") -> list[str]:
     return lines
 
 
-def test_the_detector_context_builds_ground_truth_only_when_read():
-    from harvest.episode import FrameContext
+def test_ground_truth_is_a_stream_the_oracle_takes_at_construction_and_ecs_tea_never_reads():
+    from harvest.episode import Episode, frame_truth
+    from perception.detector import OracleDetector
 
     calls = []
+
+    class _Truth:
+        def to_json(self):
+            return [{"id": 4, "keypoints_px": [[10.0 + k, 20.0] for k in range(8)], "visibility": [2] * 8,
+                     "bbox_px": [5.0, 15.0, 30.0, 30.0], "keypoints_world": [[0.0, 0.0, 0.0]] * 8}]
 
     class _Frame:
         @property
         def truth(self):
             calls.append(1)
-            return None
+            return _Truth()
 
-    ctx = FrameContext(_Frame(), 7)
-    assert ctx["index"] == 7 and "shoots" in ctx and len(ctx) == 2 and not calls
-    assert ctx["shoots"] == [] and ctx["shoots"] == [] and len(calls) == 1
+    ctx = Episode.context(_Frame(), 7)
+    assert sorted(ctx) == ["frame", "index"] and not calls  # the context itself carries no ground truth
+    dets = OracleDetector(truth=frame_truth).detect(np.zeros((48, 64, 3), np.uint8), ctx)
+    assert len(calls) == 1 and [d.shoot_id for d in dets] == [4]
