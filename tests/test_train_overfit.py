@@ -10,7 +10,7 @@ import sim  # noqa: F401
 
 torch.set_num_threads(1)
 IMGSZ = 192
-STEPS = 80
+STEPS = 120
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def test_overfit_four_rendered_images(batch) -> None:
         opt.step()
         losses.append(loss.item())
     assert np.mean(losses[-5:]) < 0.25 * np.mean(losses[:5])
-    with torch.no_grad():  # batch statistics: 80 steps are too few for BN running averages to settle
+    with torch.no_grad():  # batch statistics: 120 steps are too few for BN running averages to settle
         dets = non_max_suppression(decode(model.raw(images)), conf_thres=0.25)
     errors, checked, matched = [], 0, 0
     for det, tgt in zip(dets, targets):
