@@ -55,3 +55,28 @@ def test_episode_refuses_an_unknown_observation_pose_naming_the_flag(tmp_path, c
 
     assert main(["episode", "--observe", "halfway", "--detector", "oracle", "--out", str(tmp_path)]) == 2
     assert "--observe" in capsys.readouterr().err
+
+
+def test_leaf_obstacles_add_leaf_capsules_to_the_ik_model_only_when_asked():
+    import dataclasses
+    from pathlib import Path
+
+    from harvest.episode import Episode, EpisodeConfig
+    from sim.scene import SceneConfig
+
+    scene = SceneConfig.from_toml(Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml")
+    base = EpisodeConfig(scene=scene, detector="oracle", obstacle_radius_m=1.0)
+    ep = Episode(base)
+    try:
+        pick = ep.scene.keypoints_world()[0, -1]
+        wood = ep.obstacles_near(pick)
+        ep.config = dataclasses.replace(base, leaf_obstacles=True)
+        with_leaves = ep.obstacles_near(pick)
+    finally:
+        ep.scene.close()
+    assert len(with_leaves) > len(wood) > 0
+    wood_ends = {tuple(np.round(c.p0, 9)) for c in wood}
+    leaves = [c for c in with_leaves if tuple(np.round(c.p0, 9)) not in wood_ends]
+    assert len(leaves) == len(with_leaves) - len(wood)
+    # a leaf capsule is no thicker than half a leaf's width (<= 0.45 * 0.088 m) and no longer than a leaf
+    assert all(0 < c.radius_m <= 0.045 and np.linalg.norm(c.p1 - c.p0) <= 0.2 for c in leaves)
