@@ -61,7 +61,7 @@ DEFAULT_SURVEY_POINTS_M: tuple[tuple[float, float, float], ...] = (
 
 APPROACHES: tuple[str, ...] = ("open-loop", "servo")
 MAX_TARGETS = 1000
-OBSERVE_POSES: tuple[str, ...] = ("precut", "standoff")
+OBSERVE_POSES: tuple[str, ...] = ("auto", "precut", "standoff")
 
 
 class State(enum.Enum):
@@ -92,9 +92,10 @@ class EpisodeConfig(Checked):
     # observed from the pre-cut pose, the camera sees the pick point at about 0.22 m (beyond the D435i's 0.175 m)
     precut_offset_m: float = spec(0.12, positive("m", 1.0),
                                   "pre-cut pose: the cutter this far before the pick point along the approach")
-    observe: str = spec("precut", OneOf(OBSERVE_POSES),
+    observe: str = spec("auto", OneOf(OBSERVE_POSES),
                         "precut: the N frames from the pre-cut pose (no transfer between observing and approaching); "
-                        "standoff: a camera pose standoff_m away first, then a transfer to the pre-cut pose")
+                        "standoff: a camera pose standoff_m away first, then a transfer to the pre-cut pose; auto: "
+                        "standoff for ECS-Tea (which localizes better from 0.35 m), precut otherwise")
     retreat_m: float = spec(0.12, non_negative("m", 1.0), "back out this far along the approach after the cut (the "
                                                           "next transfer then starts outside the canopy)")
     cut_tolerance_m: float = spec(0.01, positive("m", 1.0), "a cut counts within this distance of the true pick point")
@@ -214,6 +215,10 @@ class Episode:
         self.progress = progress or (lambda state, info: None)
         cfg = config
         self.detector_name = resolve_detector(cfg.detector)
+        # seeds 200-209 at 3 m/s: ECS-Tea harvests 42.3 % from the standoff view, 27.8 % from the pre-cut view
+        # (its pick keypoint is too coarse at 0.22 m); the oracle 92.3 / 90.8 %, faster from the pre-cut view
+        self.observe_pose = cfg.observe if cfg.observe != "auto" else (
+            "standoff" if self.detector_name == "ecs-tea" else "precut")
         with self.timer.stage("physics"):
             if scene is None:
                 self.scene = Scene(cfg.scene)
@@ -357,7 +362,7 @@ class Episode:
         observes from there - the camera's standoff observation pose), or None if any is unreachable
         (restarts draw from `rng`, default the arm IK's own stream)."""
         cfg = self.config
-        standoff = cfg.observe == "standoff" if standoff is None else standoff
+        standoff = self.observe_pose == "standoff" if standoff is None else standoff
         axis = approach_axis(pick, self.base, stem)
         # Tool y along the stem, pointing down it: the same wrist roll as the upright camera views.
         up = -stem if stem is not None and np.all(np.isfinite(stem)) else np.array([0.0, 0.0, -1.0])
@@ -463,7 +468,7 @@ class Episode:
         log0 = len(self.controller.contact_log)
         gate_m = self.reacquire_gate_m()
         servo = cfg.approach == "servo"
-        at_precut = cfg.observe == "precut"
+        at_precut = self.observe_pose == "precut"
         # Contacts with the target shoot itself (its leaves against the blades) are not arm-tree contacts; which
         # shoot the candidate is comes from the scorer (the detector's id, else the nearest true pick point).
         g0 = self._gt_index(cand.shoot_id_hint, cand.pick_world)

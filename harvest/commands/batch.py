@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threshold-m", type=float, nargs="+", default=None, metavar="T",
                    help="adaptive fusion thresholds T in metres (default 0.01)")
     p.add_argument("--fusion", nargs="+", default=None, metavar="RULE",
-                   help=f"depth fusion rules (default adaptive; one of {' '.join(RULES)})")
+                   help=f"depth fusion rules (default the episode's, kalman; one of {' '.join(RULES)})")
     p.add_argument("--approach", nargs="+", default=None, metavar="MODE",
                    help="cut approaches: open-loop (move to the fused point, cut) and/or servo (wrist camera in "
                         "the loop, cut in the blade window); default the episode's (open-loop)")

@@ -33,7 +33,8 @@ FLAGS_HELP = {
                   "fallback view when the pre-cut view misses the pick point)",
     "observe": "precut: the N frames are taken from the pre-cut pose 12 cm before the pick point, no transfer "
                "between observing and approaching; standoff: a camera pose --standoff-m away first, then a transfer "
-               "to the pre-cut pose (the cycle before issue 11)",
+               "to the pre-cut pose (the cycle before issue 11); auto: standoff for ECS-Tea (42 %% against 28 %% "
+               "harvest at 3 m/s, seeds 200-209), precut for the oracle (shorter cycle)",
     "tolerance_m": "cut and localization tolerance: cutter (or fused pick point) within this many metres of "
                    "the true pick point (default 0.01)",
     "approach": "open-loop: approach the point fused at the observation and cut; servo: keep the wrist camera in "
