@@ -16,6 +16,7 @@ import numpy as np
 from perception import d435
 from perception.checks import Checked, Number, OneOf, fraction, integer, non_negative, pair, positive, spec
 from perception.deproject import Intrinsics
+from perception.deproject import project as project_point_to_pixel
 from sim.errors import ConfigError
 
 # Per resolution: colour intrinsics, depth-imager focal length and min-Z (perception.d435, the one place).
@@ -121,11 +122,8 @@ def camera_pose(d: mujoco.MjData, cam_id: int) -> np.ndarray:
 
 
 def project(intr: CameraIntrinsics, T_world_camera: np.ndarray, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project (..., 3) world points to (..., 2) pixels and (...) planar depths."""
+    """Project (..., 3) world points to (..., 2) pixels and (...) planar depths: the camera-frame point
+    R^T (p - t), then perception's one camera model (rs2_project_point_to_pixel; NaN pixels behind the camera)."""
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
-    p = (np.asarray(points_world) - t) @ R  # (..., 3) camera frame: R^T (p - t)
-    z = p[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = intr.fx * p[..., 0] / z + intr.ppx
-        v = intr.fy * p[..., 1] / z + intr.ppy
-    return np.stack([u, v], axis=-1), z
+    p = (np.asarray(points_world, float) - t) @ R  # (..., 3) camera frame: R^T (p - t)
+    return project_point_to_pixel(intr, p), p[..., 2]
