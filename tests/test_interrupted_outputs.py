@@ -90,7 +90,9 @@ def test_an_earlier_episode_is_never_replaced_silently_nor_lost_to_an_interrupt(
     assert set(before) == {"report.json", "episode.rrd"}
     assert main([*EPISODE, "--seed", "1", "--out", str(out)]) == 2  # no --overwrite: refused, nothing touched
     assert _tree_digest(out) == before
-    proc = subprocess.Popen(_teasim(*EPISODE, "--seed", "1", "--targets", "3", "--overwrite", "--out", str(out)),
+    # 20 frames per target: a run several seconds long, so the signal lands mid-episode even on a quiet machine
+    proc = subprocess.Popen(_teasim(*EPISODE, "--seed", "1", "--targets", "3", "--frames", "20", "--overwrite",
+                                    "--out", str(out)),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None and not list(tmp_path.glob(".ep.partial-*/.*rrd*")):
@@ -99,6 +101,7 @@ def test_an_earlier_episode_is_never_replaced_silently_nor_lost_to_an_interrupt(
     assert proc.poll() is None, "the episode ended before it could be interrupted"
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=60)
-    assert proc.returncode == 130 and b"Traceback" not in proc.stderr.read()
+    err = proc.stderr.read()
+    assert proc.returncode == 130 and b"Traceback" not in err, err.decode()[-2000:]
     assert _tree_digest(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ep"]
