@@ -252,6 +252,8 @@ def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> Non
     for body in child.bodies:  # gravity compensated, as the built-in arm's servos are (a real arm's controller)
         if body.name != "world":
             body.gravcomp = 1.0
+    arm_joints = [j.name for j in child.joints
+                  if j.name and j.type in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
     bx, by, bz = cfg.base_pos_m
     yaw = add_pedestal(spec, cfg)
     frame = spec.worldbody.add_frame(pos=[bx, by, bz], quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
@@ -264,9 +266,7 @@ def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> Non
         raise ConfigError("arm.cutter_site", cfg.cutter_site, f"no such site in {cfg.mjcf_path}")
     site.parent.add_camera(name=CAMERA_NAME, pos=list(site.pos), quat=list(site.quat), fovy=fovy_deg)
     kp, kv = cfg.kp_nm_per_rad[0], cfg.kv_nms_per_rad[0]
-    for joint in spec.joints:
-        if joint.type not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE) or not joint.name:
-            continue
+    for joint in (spec.joint(MJCF_PREFIX + name) for name in arm_joints):  # the arm's own, not the tree's
         limited = joint.limited == mujoco.mjtLimited.mjLIMITED_TRUE or (
             joint.limited == mujoco.mjtLimited.mjLIMITED_AUTO and joint.range[1] > joint.range[0])
         lo, hi = (joint.range[0], joint.range[1]) if limited else (-2 * math.pi, 2 * math.pi)

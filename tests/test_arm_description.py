@@ -104,6 +104,7 @@ def test_a_7dof_mjcf_arm_is_attached_described_and_solved(arm7):
     try:
         m = scene.model
         assert [m.actuator(i).name for i in scene.arm_actuators] == [f"act_arm/j{k}" for k in range(1, 8)]
+        assert m.nu == 7  # servos for the arm's joints only, none on the tree's hinges (the UR5e scene has 6)
         assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "arm/their_motor") == -1  # replaced by servos
         # the IK puts the cutter at a point 0.6 m in front of the base, pointing at the tree
         ik = ArmIK(cfg)
