@@ -235,15 +235,24 @@ def add_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> None:
                           forcelimited=mujoco.mjtLimited.mjLIMITED_TRUE)
 
 
+def load_mjcf_arm(path: str | Path, field: str = "arm.mjcf_path") -> tuple[mujoco.MjSpec, list[str]]:
+    """(spec, names of its hinge and slide joints in order) of an MJCF arm file; a ConfigError naming `field`
+    for a file MuJoCo cannot load."""
+    try:
+        child = mujoco.MjSpec.from_file(str(path))
+    except Exception as exc:  # MuJoCo's parser raises ValueError with the line, or other errors for bad files
+        raise ConfigError(field, str(path), f"is not a loadable MJCF file: {exc}") from None
+    joints = [j.name for j in child.joints
+              if j.name and j.type in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
+    return child, joints
+
+
 def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> None:
     """Attach the MJCF arm of cfg.mjcf_path on a pedestal at cfg.base_pos_m (yawed by base_yaw_deg) with
     MjSpec.attach, its names prefixed MJCF_PREFIX: its geoms get the arm's contact convention (touch the tree,
     not each other), its bodies gravity compensation, its own actuators are replaced by position servos
     act_<joint> (gains kp/kv[0]), and a MuJoCo camera is added at the camera site."""
-    try:
-        child = mujoco.MjSpec.from_file(str(cfg.mjcf_path))
-    except Exception as exc:  # MuJoCo's parser raises ValueError with the line, or other errors for bad files
-        raise ConfigError("arm.mjcf_path", cfg.mjcf_path, f"is not a loadable MJCF file: {exc}") from None
+    child, arm_joints = load_mjcf_arm(cfg.mjcf_path)
     child.compiler.degree = False
     for act in list(child.actuators):
         child.delete(act)
@@ -252,8 +261,6 @@ def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> Non
     for body in child.bodies:  # gravity compensated, as the built-in arm's servos are (a real arm's controller)
         if body.name != "world":
             body.gravcomp = 1.0
-    arm_joints = [j.name for j in child.joints
-                  if j.name and j.type in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)]
     bx, by, bz = cfg.base_pos_m
     yaw = add_pedestal(spec, cfg)
     frame = spec.worldbody.add_frame(pos=[bx, by, bz], quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])

@@ -125,7 +125,7 @@ def with_arm(scene, args: argparse.Namespace):
     survey pose defaults to all zeros unless the config file gives one of the right length."""
     import dataclasses
 
-    import mujoco
+    from sim.arm import load_mjcf_arm
 
     if args.arm is None:
         for name in ("cutter_site", "camera_site"):
@@ -134,11 +134,7 @@ def with_arm(scene, args: argparse.Namespace):
         return scene
     if not args.arm.is_file():
         raise ConfigError("--arm", str(args.arm), "no such MJCF file")
-    try:
-        dof = sum(1 for j in mujoco.MjSpec.from_file(str(args.arm)).joints
-                  if j.type in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE))
-    except Exception as exc:  # MuJoCo's parser names the line
-        raise ConfigError("--arm", str(args.arm), f"is not a loadable MJCF file: {exc}") from None
+    dof = len(load_mjcf_arm(args.arm, "--arm")[1])
     arm = scene.arm
     survey = arm.survey_q_rad if arm.mjcf_path is not None and len(arm.survey_q_rad) == dof else (0.0,) * dof
     arm = dataclasses.replace(arm, mjcf_path=str(args.arm), survey_q_rad=survey,
