@@ -66,17 +66,13 @@ def open_source(spec: str, args: argparse.Namespace | None = None):
 
 def _sim_source(spec: str, arg: str, args: argparse.Namespace | None):
     """The live simulator aimed at the nearest shoot (harvest.commands.scene's scene, seed and wind)."""
-    from harvest.commands.scene import MAX_SECONDS, MAX_STANDOFF_M, aimed_scene, build_config
+    from harvest.commands.scene import aimed_scene, build_config, check_capture
     from sim.frame_source import SimulatorSource
 
     if arg and not arg.isdigit():
         raise ConfigError("--source", spec, "sim:SEED needs a seed that is an integer >= 0")
-    seconds, fps = (args.seconds, args.fps) if args else (1.0, 90.0)
-    if not (math.isfinite(seconds) and 0 < seconds <= MAX_SECONDS):
-        raise ConfigError("--seconds", seconds, f"must be in (0, {MAX_SECONDS:g}] simulated seconds")
-    standoff = args.standoff_m if args else 0.45
-    if not (math.isfinite(standoff) and 0 < standoff <= MAX_STANDOFF_M):
-        raise ConfigError("--standoff-m", standoff, f"must be in (0, {MAX_STANDOFF_M:g}] m")
+    seconds, fps, standoff = (args.seconds, args.fps, args.standoff_m) if args else (1.0, 90.0, 0.45)
+    check_capture(seconds, fps, standoff)
     cfg_args = argparse.Namespace(config=getattr(args, "config", None), seed=int(arg or 0),
                                   wind_speed=getattr(args, "wind_speed", None))
     scene, _ = aimed_scene(build_config(cfg_args), None, standoff)

@@ -52,9 +52,7 @@ def build_config(args: argparse.Namespace):
             raise ConfigError("--seed", args.seed, "must be >= 0")
         cfg = cfg.with_seed(args.seed)
     if args.wind_speed is not None:
-        if not (math.isfinite(args.wind_speed) and args.wind_speed >= 0):
-            raise ConfigError("--wind-speed", args.wind_speed, "must be a finite number >= 0 m/s")
-        try:
+        try:  # WindConfig's declared range, named as the flag
             wind = dataclasses.replace(cfg.wind, mean_speed_mps=args.wind_speed)
         except ConfigError as exc:
             raise ConfigError("--wind-speed", args.wind_speed, exc.reason) from None
@@ -65,6 +63,21 @@ def build_config(args: argparse.Namespace):
     if getattr(args, "ideal_depth", False):
         cam = dataclasses.replace(cam, noise="ideal")
     return dataclasses.replace(cfg, camera=cam)
+
+
+def check_capture(seconds: float, fps: float, standoff_m: float) -> None:
+    """The --seconds, --fps and --standoff-m of a simulated capture (a recording, or the live sim source)."""
+    if not (math.isfinite(seconds) and 0 < seconds <= MAX_SECONDS):
+        raise ConfigError("--seconds", seconds, f"must be in (0, {MAX_SECONDS:g}] simulated seconds")
+    if not (math.isfinite(fps) and 0 < fps <= MAX_FPS):
+        raise ConfigError("--fps", fps, f"must be in (0, {MAX_FPS:g}] frames per second")
+    if int(round(seconds * fps)) < 1:
+        raise ConfigError("--fps", fps, f"records no frame in {seconds:g} s: seconds x fps must be >= 1")
+    if int(round(seconds * fps)) > MAX_RECORDED_FRAMES:
+        raise ConfigError("--seconds", seconds, f"x --fps {fps:g} is more than {MAX_RECORDED_FRAMES} frames")
+    if not (math.isfinite(standoff_m) and 0 < standoff_m <= MAX_STANDOFF_M):
+        raise ConfigError("--standoff-m", standoff_m,
+                          f"must be in (0, {MAX_STANDOFF_M:g}] m (the D435i's depth range ends at 6 m)")
 
 
 def aimed_scene(cfg, shoot: int | None, standoff_m: float):
@@ -87,17 +100,7 @@ def run(args: argparse.Namespace) -> int:
     """Build, aim, simulate, record."""
     from sim.recording import record
 
-    if not (math.isfinite(args.seconds) and 0 < args.seconds <= MAX_SECONDS):
-        raise ConfigError("--seconds", args.seconds, f"must be in (0, {MAX_SECONDS:g}] simulated seconds")
-    if not (math.isfinite(args.fps) and 0 < args.fps <= MAX_FPS):
-        raise ConfigError("--fps", args.fps, f"must be in (0, {MAX_FPS:g}] frames per second")
-    if int(round(args.seconds * args.fps)) < 1:
-        raise ConfigError("--fps", args.fps, f"records no frame in {args.seconds:g} s: seconds x fps must be >= 1")
-    if int(round(args.seconds * args.fps)) > MAX_RECORDED_FRAMES:
-        raise ConfigError("--seconds", args.seconds, f"x --fps {args.fps:g} is more than {MAX_RECORDED_FRAMES} frames")
-    if not (math.isfinite(args.standoff_m) and 0 < args.standoff_m <= MAX_STANDOFF_M):
-        raise ConfigError("--standoff-m", args.standoff_m,
-                          f"must be in (0, {MAX_STANDOFF_M:g}] m (the D435i's depth range ends at 6 m)")
+    check_capture(args.seconds, args.fps, args.standoff_m)
     if args.bag is not None and (args.bag.suffix not in (".db3", ".mcap") or args.bag.exists()):
         raise ConfigError("--bag", str(args.bag), "must be a new path ending in .db3 or .mcap")
     t0 = time.perf_counter()
