@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from perception.checks import Checked, Maybe, Number, OneOf, spec
+from perception.checks import Checked, Maybe, Number, OneOf, fraction, integer, spec
+from perception.data.splits import SPLITS
 from perception.errors import ConfigError
 
 MAX_IMGSZ = 2048
@@ -26,9 +27,9 @@ class PredictOptions(Checked):
     """Post-processing of `teasim predict`."""
 
     imgsz: int | None = spec(None, IMGSZ, "input size, longer side (default: the weights' training size)")
-    conf: float = spec(0.25, Number(0.0, 1.0), "minimum detection score")
-    iou: float = spec(0.7, Number(0.0, 1.0), "NMS IoU threshold")
-    kpt_conf: float = spec(0.5, Number(0.0, 1.0), "draw keypoints with at least this confidence")
+    conf: float = spec(0.25, fraction(), "minimum detection score")
+    iou: float = spec(0.7, fraction(), "NMS IoU threshold")
+    kpt_conf: float = spec(0.5, fraction(), "draw keypoints with at least this confidence")
     device: str = spec("cpu", OneOf(DEVICES), "cpu or cuda")
 
     def check(self) -> None:
@@ -39,9 +40,9 @@ class PredictOptions(Checked):
 class ValOptions(Checked):
     """Settings of `teasim val`."""
 
-    split: str = spec("test", OneOf(("train", "val", "test")), "dataset split to score")
+    split: str = spec("test", OneOf(SPLITS), "dataset split to score")
     imgsz: int | None = spec(None, IMGSZ, "input size, longer side (default: the weights' training size)")
-    batch: int = spec(16, Number(1, 1024, integer=True), "images per forward pass")
+    batch: int = spec(16, integer(1, 1024), "images per forward pass")
     device: str = spec("cpu", OneOf(DEVICES), "cpu or cuda")
 
     def check(self) -> None:

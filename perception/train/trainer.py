@@ -39,6 +39,7 @@ from torch import nn
 from perception.checks import Checked, Flag, Maybe, Number, OneOf, Text, integer, non_negative, positive, spec
 from perception.data.augment import AugmentConfig
 from perception.data.errors import DatasetError
+from perception.data.splits import SPLITS
 from perception.errors import ConfigError, WeightsError
 from perception.model import Loss, build_model
 from perception.model.build import parse_name
@@ -82,7 +83,7 @@ class TrainConfig(Checked):
     grad_clip: float = spec(10.0, positive(), "gradient norm clip")
     ema_decay: float = spec(0.9999, Number(0.0, 1.0, hi_open=True), "EMA decay")
     ema_tau: float = spec(2000.0, positive(), "EMA ramp, in updates")
-    val_split: str = spec("val", OneOf(("train", "val", "test")), "split validated during training")
+    val_split: str = spec("val", OneOf(SPLITS), "split validated during training")
     val_period: int = spec(1, integer(1), "validate every N epochs (and at the end)")
     limit: int | None = spec(None, Maybe(integer(1)), "use only the first N images of each split (tests)")
     threads: int | None = spec(None, Maybe(integer(1, 1024)), "torch CPU threads")
