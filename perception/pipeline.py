@@ -212,12 +212,12 @@ def window_depths(depth_z16: np.ndarray, uv_px: np.ndarray, depth_scale_m: float
     return np.where(inside & (raw > 0), raw * depth_scale_m, np.nan)
 
 
-def nearest_cluster(values: np.ndarray, gap: float, min_count: int) -> np.ndarray:
+def nearest_cluster(values: np.ndarray, gap: float, min_count: int | np.ndarray) -> np.ndarray:
     """Mask (..., M) of the values in the nearest cluster with >= min_count members (gaps > ``gap`` split).
 
     Values (..., M) are sorted per row and split where consecutive values differ by more than ``gap``;
-    the smallest-valued cluster with at least ``min_count`` members is kept. NaN values are never
-    members; a row with no cluster that large gets an all-False mask.
+    the smallest-valued cluster with at least ``min_count`` members (one count, or one per row: shape
+    (...)) is kept. NaN values are never members; a row with no cluster that large gets an all-False mask.
     """
     x = np.asarray(values, float)
     order = np.argsort(np.where(np.isfinite(x), x, np.inf), axis=-1)
@@ -228,7 +228,7 @@ def nearest_cluster(values: np.ndarray, gap: float, min_count: int) -> np.ndarra
     label = np.where(ok, label, -1)
     same = (label[..., :, None] == label[..., None, :]) & ok[..., None, :]
     count = same.sum(axis=-1)
-    eligible = ok & (count >= min_count)
+    eligible = ok & (count >= np.asarray(min_count)[..., None])
     first = np.where(eligible, label, np.iinfo(np.int64).max).min(axis=-1, keepdims=True)
     member_sorted = eligible & (label == first)
     mask = np.zeros_like(member_sorted)
@@ -243,6 +243,17 @@ def sample_frames(depth_z16: np.ndarray, uv_px: np.ndarray, camera: CameraModel,
     if config.depth_sampling == "nearest-cluster":
         valid = nearest_cluster(z, config.cluster_gap_m, min(config.cluster_min_px, z.shape[-1]))
     return median_of_valid(np.where(valid, z, 0.0), valid)
+
+
+def temporal_cluster_count(n_measured: np.ndarray, n_frames: int, config: LocalizeConfig) -> np.ndarray:
+    """Members (...) the kalman rule's nearest depth cluster over the window needs, per keypoint measured in
+    ``n_measured`` (...) of ``n_frames`` frames: ``temporal_cluster_share`` of N, so that a near surface seen
+    in a frame or two (a leaf passing in front) does not win over the stem seen in the others; but at most
+    all the measured frames (at least 1), so that a keypoint measured in fewer frames than that (it left the
+    image, or was occluded, for the rest of the window) keeps its measurements when they agree, instead of
+    losing every frame as 'depth inconsistent'."""
+    share = max(1, int(np.ceil(config.temporal_cluster_share * n_frames)))
+    return np.clip(np.asarray(n_measured), 1, share)
 
 
 # ------------------------------------------------------------------ 3-D per frame
@@ -454,8 +465,8 @@ def fuse_window(uv_px: np.ndarray, consistent: np.ndarray, samples_m: np.ndarray
         cam = deproject_to_axis(camera.intrinsics, uv, samples, radius[:, None])  # (S, K, N, 3)
         world = np.einsum("nij,sknj->skni", R_wc, cam) + t_wc
         z_cam = cam[..., 2]
-        share = max(1, int(np.ceil(config.temporal_cluster_share * n)))
-        keep = nearest_cluster(z_cam, max(config.cluster_gap_m, 2 * config.max_speed_m_s / camera.fps), share)
+        keep = nearest_cluster(z_cam, max(config.cluster_gap_m, 2 * config.max_speed_m_s / camera.fps),
+                               temporal_cluster_count(np.isfinite(z_cam).sum(axis=-1), n, config))
         keep &= stem_length_plausible(np.where(keep[..., None], world, np.nan), config.stem_pairs,
                                       config.stem_length_tolerance, config.stem_length_floor_m)
         cov = measurement_covariance(cam, R_wc, camera, config)

@@ -173,9 +173,7 @@ def test_slices_share_the_last_frame_and_recheck_consistency(observations):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("wind", [3, pytest.param(5, marks=pytest.mark.xfail(
-    reason="issue 11: at 5 m/s with the 20 Hz gusts one of 27 pick points has every frame rejected by the kalman "
-           "checks ('depth inconsistent'): 0.963 estimated, the target is 0.98; issue 11 stays open", strict=False))])
+@pytest.mark.parametrize("wind", [3, 5])
 def test_new_pipeline_beats_the_old_adaptive_rule_and_almost_never_misses(wind, recordings, recordings_5mps):
     """Issue 11: pick PCK@5 mm of the new pipeline >= the old adaptive rule's, and >= 98 % of pick points estimated."""
     recs = recordings if wind == 3 else recordings_5mps

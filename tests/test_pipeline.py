@@ -201,3 +201,33 @@ def test_the_window_mean_averages_the_accepted_stem_frames_only():
     cam_mean = (fused.window_mean[0, PICK_INDEX] - T[-1, :3, 3]) @ T[-1, :3, :3]
     assert cam_mean[2] == pytest.approx(0.35 + cfg.stem_radius_m, abs=1e-3)  # background frames never enter
     assert fused.n_used[0, PICK_INDEX] <= 5
+
+
+def test_a_keypoint_measured_in_fewer_frames_than_the_cluster_share_keeps_agreeing_measurements():
+    """Issue 11 at 5 m/s: the pick point left the image after 2 of 10 frames; the temporal cluster needed
+    a quarter of N (3) members, so its 2 agreeing measurements were dropped ('depth inconsistent')."""
+    n = 10
+    depth, uv, T, t = _window(n, stem_frames=set(range(n)))
+    uv[0, PICK_INDEX, 2:] = np.nan  # out of the image from frame 2 on
+    cfg = LocalizeConfig(frames=n)
+    z = sample_frames(depth, uv, CAM, cfg)
+    assert np.isfinite(z[0, PICK_INDEX]).sum() == 2
+    fused = fuse_window(uv, np.isfinite(uv).all(axis=-1), z, T, t, CAM, cfg)
+    assert fused.status[0, PICK_INDEX] == Status.OK and fused.n_used[0, PICK_INDEX] == 2
+    assert fused.depth_m[0, PICK_INDEX] == pytest.approx(0.35 + cfg.stem_radius_m, abs=1e-3)  # a still stem
+    # Two measurements that disagree (stem, then background) are still 'depth inconsistent', not a guess.
+    uv[0, PICK_INDEX, 1, 0] = 39.0
+    z = sample_frames(depth, uv, CAM, cfg)
+    fused = fuse_window(uv, np.isfinite(uv).all(axis=-1), z, T, t, CAM, cfg)
+    assert fused.status[0, PICK_INDEX] == Status.INCONSISTENT
+
+
+def test_a_near_surface_in_two_of_ten_frames_does_not_beat_the_stem():
+    """The share still guards a fully measured window: a leaf 5 cm in front in 2 frames is not the keypoint."""
+    n = 10
+    depth, uv, T, t = _window(n, stem_frames=set(range(n)))
+    depth[[3, 7], :, 30:33] = 300
+    cfg = LocalizeConfig(frames=n)
+    fused = fuse_window(uv, np.isfinite(uv).all(axis=-1), sample_frames(depth, uv, CAM, cfg), T, t, CAM, cfg)
+    assert fused.status[0, PICK_INDEX] == Status.OK and fused.n_used[0, PICK_INDEX] == n - 2
+    assert fused.depth_m[0, PICK_INDEX] == pytest.approx(0.35 + cfg.stem_radius_m, abs=1e-3)
