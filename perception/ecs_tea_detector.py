@@ -22,15 +22,19 @@ class EcsTeaDetector(Detector):
     """Shoots and keypoints from a pose model: score >= conf after NMS; keypoints with confidence >= kpt_conf."""
 
     def __init__(self, weights: str | Path = DEFAULT_WEIGHTS, conf: float = 0.25, iou: float = 0.7,
-                 kpt_conf: float = 0.5, imgsz: int | None = None, device: str = "cpu") -> None:
-        """Load the weights (imgsz defaults to the training size stored in the file)."""
+                 kpt_conf: float = 0.5, imgsz: int | None = None, device: str = "cpu",
+                 refiner: str | Path | None = None) -> None:
+        """Load the weights (imgsz defaults to the training size stored in the file); `refiner`: the weights of the
+        optional second stage that re-places the pick point from a full-resolution crop (perception.refiner)."""
         from perception.train.predict import Predictor
 
         if not 0.0 <= kpt_conf <= 1.0:
             raise DetectorError("kpt_conf", kpt_conf, "must be in [0, 1]")
         if not Path(weights).is_file():
             raise DetectorError("weights", str(weights), "no such file")
-        self.predictor = Predictor(weights, imgsz, conf, iou, device)
+        if refiner is not None and not Path(refiner).is_file():
+            raise DetectorError("refiner", str(refiner), "no such file")
+        self.predictor = Predictor(weights, imgsz, conf, iou, device, refiner=refiner)
         self.kpt_conf = kpt_conf
 
     def detect(self, rgb: np.ndarray | None, context: Mapping[str, Any] | None = None) -> list[Detection]:

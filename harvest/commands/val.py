@@ -15,6 +15,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="NMS conf 0.001 IoU 0.7, IoU / OKS (sigma 1/8, area x 0.53) matching, 101-point "
                                    "AP, P and R at max F1; writes RUN/metrics.json.")
     p.add_argument("--weights", type=Path, required=True, help="weights file (teasim train's best.pt or shipped)")
+    p.add_argument("--refiner", type=Path, default=None,
+                   help="pick-refiner weights (teasim refiner): the optional second stage re-places the reported "
+                        "detections' pick point and stem nodes from a full-resolution crop before scoring")
     p.add_argument("--data", type=Path, required=True, help="dataset folder")
     p.add_argument("--split", **flag(ValOptions, "split"))
     p.add_argument("--imgsz", **flag(ValOptions, "imgsz"))
@@ -32,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
 
     opts = ValOptions(split=args.split, imgsz=args.imgsz, batch=args.batch, device=args.device)
     check_out(args.out, ["metrics.json"], args.overwrite)
-    report = validate(args.weights, args.data, opts.split, opts.imgsz, opts.batch, opts.device, args.out)
+    report = validate(args.weights, args.data, opts.split, opts.imgsz, opts.batch, opts.device, args.out,
+                      refiner=args.refiner)
     print(format_metrics(report))
     print(f"wrote {args.out / 'metrics.json'}")
     return 0

@@ -15,6 +15,7 @@ import torch
 
 from perception.keypoints import NUM_KEYPOINTS
 from perception.model import Letterbox, non_max_suppression
+from perception.refiner import PickRefiner
 from perception.train.dataset import prepare_image, to_tensor
 from perception.train.weights import load_model
 
@@ -56,9 +57,12 @@ class Predictor:
     """A loaded, fused model and its post-processing settings."""
 
     def __init__(self, weights: str | Path, imgsz: int | None = None, conf: float = 0.25, iou: float = 0.7,
-                 device: str = "cpu", max_det: int = 300) -> None:
-        """Load weights (imgsz defaults to the training size stored in the file)."""
+                 device: str = "cpu", max_det: int = 300, refiner: PickRefiner | str | Path | None = None) -> None:
+        """Load weights (imgsz defaults to the training size stored in the file). `refiner` (a PickRefiner or its
+        weights file) re-places the pick point and its stem neighbours from a full-resolution crop of each
+        detection (the optional second stage, perception.refiner)."""
         self.model, trained, self.info = load_model(weights)
+        self.refiner = refiner if refiner is None or isinstance(refiner, PickRefiner) else PickRefiner.load(refiner)
         self.device = torch.device(device)
         self.model.to(self.device)
         self.imgsz = imgsz or trained
@@ -71,7 +75,10 @@ class Predictor:
         for rgb in images:
             img, lb = prepare_image(rgb, self.imgsz)
             pred = self.model(to_tensor([img]).to(self.device))
-            out.append(as_prediction(postprocess(pred, [lb], self.conf, self.iou, self.max_det)[0]))
+            p = as_prediction(postprocess(pred, [lb], self.conf, self.iou, self.max_det)[0])
+            if self.refiner is not None and len(p):
+                p.keypoints = self.refiner.refine(rgb, p.keypoints).astype(p.keypoints.dtype)
+            out.append(p)
         return out
 
     def __call__(self, rgb: np.ndarray) -> Prediction:

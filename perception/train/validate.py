@@ -16,9 +16,11 @@ import torch
 
 from perception.data.atomic import write_bytes_atomic
 from perception.data.errors import DatasetError
+from perception.keypoints import NUM_KEYPOINTS
 from perception.model import count_flops, count_params
+from perception.refiner import PickRefiner
 from perception.train.dataset import PoseDataset
-from perception.train.metrics import METRIC_KEYS, PickStats, PoseStats
+from perception.train.metrics import METRIC_KEYS, PICK_CONF, PickStats, PoseStats
 from perception.train.predict import postprocess
 from perception.train.weights import load_model
 
@@ -35,9 +37,13 @@ def gt_arrays(sample) -> tuple[np.ndarray, np.ndarray]:
 
 @torch.no_grad()
 def evaluate(model: torch.nn.Module, dataset: PoseDataset, batch_size: int = 16, conf: float = VAL_CONF,
-             iou: float = VAL_IOU, device: str | torch.device = "cpu", half: bool = False) -> dict:
+             iou: float = VAL_IOU, device: str | torch.device = "cpu", half: bool = False,
+             refiner: PickRefiner | None = None) -> dict:
     """The 8 metrics (METRIC_KEYS) of `model` (eval mode is set) on an unaugmented dataset, in original pixels,
-    and the pick keypoint's pixel error on matched shoots (PickStats: pick_px_median, pick_px_p90, ...)."""
+    and the pick keypoint's pixel error on matched shoots (PickStats: pick_px_median, pick_px_p90, ...).
+
+    With a `refiner` (the optional second stage) the keypoints of every detection the detector reports (score >=
+    PICK_CONF, 0.25) are re-placed from the full-resolution image before scoring; lower-scored rows are not."""
     was_training = model.training
     model.eval()
     stats, picks = PoseStats(), PickStats()
@@ -47,6 +53,11 @@ def evaluate(model: torch.nn.Module, dataset: PoseDataset, batch_size: int = 16,
             with torch.autocast("cuda", enabled=half and x.is_cuda):
                 pred = model(x)
             for rows, meta in zip(postprocess(pred.float(), [m.letterbox for m in metas], conf, iou), metas):
+                if refiner is not None:
+                    sel = rows[:, 4] >= PICK_CONF
+                    if sel.any():
+                        kp = rows[sel, 6:].reshape(-1, NUM_KEYPOINTS, 3)
+                        rows[sel, 6:] = refiner.refine(meta.sample.image, kp).reshape(int(sel.sum()), -1)
                 gt = gt_arrays(meta.sample)
                 stats.add(rows, *gt)
                 picks.add(rows, *gt)
@@ -75,20 +86,23 @@ def latency_ms(model: torch.nn.Module, shape: tuple[int, int], runs: int = 20, w
 
 def validate(weights: str | Path, data: str | Path, split: str = "test", imgsz: int | None = None,
              batch_size: int = 16, device: str = "cpu", out: str | Path | None = None, limit: int | None = None,
-             latency_runs: int = 20) -> dict:
-    """Metrics of a weights file on a dataset split, with params (fused), GFLOPs at 640 and latency; writes out/metrics.json."""
+             latency_runs: int = 20, refiner: str | Path | None = None) -> dict:
+    """Metrics of a weights file on a dataset split, with params (fused), GFLOPs at 640 and latency; writes out/metrics.json.
+    `refiner`: a pick-refiner weights file whose second stage re-places the reported detections' stem keypoints."""
     model, trained, info = load_model(weights)
+    second = PickRefiner.load(refiner) if refiner is not None else None
     imgsz = imgsz or trained
     dataset = PoseDataset(data, split, imgsz=imgsz, augment=None, limit=limit)
     if len(dataset) == 0:
         raise DatasetError(f"{data}: the {split!r} split holds no image to validate on")
     model.to(device)
     t = time.perf_counter()
-    metrics = evaluate(model, dataset, batch_size, device=device)
+    metrics = evaluate(model, dataset, batch_size, device=device, refiner=second)
     wall = time.perf_counter() - t
     lat = latency_ms(model, dataset.shape, runs=latency_runs)
     report = {
-        "weights": str(weights), "model": info["name"], "data": str(data), "split": split, "images": len(dataset),
+        "weights": str(weights), "refiner": None if refiner is None else str(refiner),
+        "model": info["name"], "data": str(data), "split": split, "images": len(dataset),
         "imgsz": imgsz, "input_shape": list(dataset.shape), **metrics,
         "params": count_params(model), "GFLOPs@640": round(count_flops(model, 640).conv / 1e9, 3),
         f"GFLOPs@{imgsz}": round(count_flops(model, imgsz).conv / 1e9, 3),

@@ -191,3 +191,29 @@ def read_checkpoint(path: str | Path) -> dict:
     if not isinstance(data["best_fitness"], (int, float)) or math.isnan(data["best_fitness"]):
         raise WeightsError(path, f"its 'best_fitness' is {data['best_fitness']!r}, not a number")
     return ckpt
+
+
+REFINER_NAME = "pick-refiner"  # the `name` of a pick-point refiner file (perception.refiner)
+
+
+def save_refiner(net: torch.nn.Module, config: Mapping[str, Any], path: str | Path, meta: dict | None = None) -> Path:
+    """Write a pick-point refiner (unfused) as a half-precision weights file with its RefinerConfig as a dict."""
+    return save_torch({"name": REFINER_NAME, "config": dict(config), "state_dict": half_state_dict(net),
+                       "meta": meta or {}}, path)
+
+
+def read_refiner(path: str | Path) -> tuple[dict, dict, dict]:
+    """(float32 state dict, config dict, meta) of a pick-point refiner file; a pose model's file (or anything else)
+    is a WeightsError naming the file."""
+    path = Path(path)
+    data = load_file(path)
+    if not isinstance(data, Mapping) or "state_dict" not in data:
+        raise WeightsError(path, "is not a pick-refiner weights file (expected 'name', 'config' and 'state_dict')")
+    if data.get("name") != REFINER_NAME:
+        raise WeightsError(path, f"holds {data.get('name')!r} weights, not a {REFINER_NAME!r} (a pose model's "
+                                 "weights go to --weights, the refiner's to --refiner)")
+    if not isinstance(data.get("config"), Mapping):
+        raise WeightsError(path, f"its 'config' is {type(data.get('config')).__name__}, not a dict of refiner settings")
+    meta = data.get("meta", {})
+    return _check_state(path, data["state_dict"], "state_dict"), dict(data["config"]), dict(meta) if isinstance(
+        meta, Mapping) else {}
