@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from perception.detector import Detector, GroundTruth
 from perception.ecs_tea_detector import DEFAULT_WEIGHTS as ECS_TEA_WEIGHTS
 from perception.localize import DETECTORS, make_detector
@@ -30,6 +32,8 @@ def resolve_detector(name: str | None) -> str:
 
 
 def build_detector(name: str, seed: int, pixel_noise_px: float = 1.0, miss_rate: float = 0.0,
-                   truth: GroundTruth | None = None) -> Detector:
-    """A ready detector for a resolved name (the oracle with the ground-truth stream `truth`)."""
-    return make_detector(name, pixel_noise_px=pixel_noise_px, miss_rate=miss_rate, seed=seed, truth=truth)
+                   truth: GroundTruth | None = None, refiner: str | Path | None = None) -> Detector:
+    """A ready detector for a resolved name (the oracle with the ground-truth stream `truth`; ECS-Tea with the
+    optional pick-refiner second stage `refiner`, a weights file)."""
+    return make_detector(name, pixel_noise_px=pixel_noise_px, miss_rate=miss_rate, seed=seed, truth=truth,
+                         refiner=refiner)

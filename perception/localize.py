@@ -54,10 +54,14 @@ MATCH_GATE_PX = 20.0  # farthest mean keypoint distance at which a detection is 
 
 
 def make_detector(name: str = "oracle", *, pixel_noise_px: float = 1.0, miss_rate: float = 0.0,
-                  seed: int = 0, weights: str | Path | None = None, truth: GroundTruth | None = None) -> Detector:
+                  seed: int = 0, weights: str | Path | None = None, truth: GroundTruth | None = None,
+                  refiner: str | Path | None = None) -> Detector:
     """A detector by name (``DETECTORS``): ``oracle`` = ground truth (the ``truth`` stream, or the frames'
     ground_truth.json entries) + Gaussian pixel noise and misses; ``ecs-tea`` = the trained model of
-    ``weights`` (default: the shipped assets/weights/ecs-tea.pt), which never sees ground truth."""
+    ``weights`` (default: the shipped assets/weights/ecs-tea.pt), which never sees ground truth, with the optional
+    second stage ``refiner`` (pick-refiner weights, perception.refiner) re-placing its pick point and stem nodes."""
+    if refiner is not None and name != "ecs-tea":
+        raise LocalizeError("refiner", str(refiner), f"refines the ECS-Tea detector's keypoints, not {name!r}'s")
     if name == "oracle":
         return OracleDetector(OracleConfig(pixel_noise_px=pixel_noise_px, miss_rate=miss_rate, seed=seed),
                               truth=truth)
@@ -67,7 +71,7 @@ def make_detector(name: str = "oracle", *, pixel_noise_px: float = 1.0, miss_rat
         path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
         if not path.is_file():
             raise LocalizeError("weights", str(path), "no such file: ECS-Tea needs trained weights")
-        return EcsTeaDetector(path)
+        return EcsTeaDetector(path, refiner=refiner)
     raise LocalizeError("detector", name, f"unknown detector; choose from {' '.join(DETECTORS)}")
 
 

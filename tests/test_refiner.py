@@ -137,3 +137,27 @@ def test_training_learns_the_pick_mark_and_is_seeded(tmp_path: Path) -> None:
         train_refiner(config(name, 1), progress=False)
     a, b = (read_refiner(tmp_path / n / "refiner.pt")[0] for n in ("a", "b"))
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_the_detector_runs_the_second_stage_when_asked(tmp_path: Path) -> None:
+    """make_detector('ecs-tea', refiner=FILE): every detection's refined keypoints come from the refiner (a flat one
+    answers its crop's centre, round(pick) - 0.5), the others and the scores stay the detector's."""
+    from perception.localize import LocalizeError, make_detector
+
+    cfg = RefinerConfig(crop_px=32, keypoints=("leaf3_node", "pick_point"), width=8, max_shift_px=500.0)
+    path = save_refiner(_uniform_net(2), cfg.to_dict(), tmp_path / "flat.pt")
+    rgb = np.random.default_rng(1).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    plain = make_detector("ecs-tea")
+    refined = make_detector("ecs-tea", refiner=path)
+    for det in (plain, refined):
+        det.kpt_conf, det.predictor.conf, det.predictor.max_det = 0.0, 0.0, 5
+    a, b = plain.detect(rgb), refined.detect(rgb)
+    assert len(a) == len(b) == 5
+    for p, r in zip(a, b):
+        pick = np.floor(p.keypoints_px[PICK_INDEX] + 0.5) - 0.5
+        np.testing.assert_allclose(r.keypoints_px[PICK_INDEX], pick, atol=1e-3)
+        np.testing.assert_allclose(r.keypoints_px[KEYPOINT_NAMES.index("leaf3_node")], pick, atol=1e-3)
+        np.testing.assert_allclose(r.keypoints_px[:6], p.keypoints_px[:6], atol=1e-4)
+        assert r.score == p.score
+    with pytest.raises(LocalizeError, match="refiner"):
+        make_detector("oracle", refiner=path)
