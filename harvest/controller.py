@@ -27,6 +27,7 @@ import numpy as np
 
 from harvest.timing import StageTimer
 from perception.checks import Checked, Number, integer, non_negative, positive, spec
+from perception.errors import ConfigError
 from sim.ik import ArmIK
 
 
@@ -49,6 +50,10 @@ class ControllerConfig(Checked):
                               "to its goal ...")
     cut_settle_max_s: float = spec(0.1, non_negative("s"), "... or after this long (the servos' lag decays with "
                                    "kv / kp = 0.2 s)")
+    base_speed_m_s: float = spec(0.5, positive("m/s", 5.0), "peak speed of the arm's base along a row's rail between "
+                                                         "stations")
+    base_settle_m: float = spec(0.001, positive("m", 0.1), "the base has arrived once this close to its station ...")
+    base_settle_max_s: float = spec(1.0, non_negative("s"), "... and slower than 1 mm/s, or after this long")
 
 
 def _charged(kind: str):
@@ -241,6 +246,33 @@ class ArmController:
                                     cfg.ik_iters_per_tick, up=up)
             self.tick(q, (q - q_prev) * cfg.control_hz)
         return (n + n_hold) / cfg.control_hz
+
+    @_charged("travel")
+    def move_base(self, rail_m: float) -> float:
+        """Drive the arm's base along the row's rail to `rail_m` (minimum-jerk, peak base_speed_m_s, velocity
+        feed-forward into the carriage's position servo) holding the arm at its command, then wait until the
+        carriage is within base_settle_m and slower than 1 mm/s (or base_settle_max_s); returns the time taken."""
+        sc, cfg = self.scene, self.config
+        if sc.rail_actuator is None:
+            raise ConfigError("rail_m", rail_m, "needs a row of more than one tree (the scene has no rail)")
+        lo, hi = sc.model.actuator_ctrlrange[sc.rail_actuator]
+        if not lo <= rail_m <= hi:
+            raise ConfigError("rail_m", rail_m, f"must be in [{lo:g}, {hi:g}] m (the rail)")
+        t0 = sc.time
+        act = sc.rail_actuator
+        kv_over_kp = -sc.model.actuator_biasprm[act, 2] / sc.model.actuator_gainprm[act, 0]
+        s0 = float(sc.data.ctrl[act])
+        n = max(1, int(math.ceil(max(cfg.min_move_s, 1.875 * abs(rail_m - s0) / cfg.base_speed_m_s) * cfg.control_hz)))
+        T = n / cfg.control_hz
+        for k in range(1, n + 1):
+            sc.data.ctrl[act] = s0 + min_jerk(k / n) * (rail_m - s0) + kv_over_kp * min_jerk_rate(k / n) / T * (rail_m - s0)
+            self.tick(self.q_cmd)
+        sc.data.ctrl[act] = rail_m
+        t1 = sc.time
+        while sc.time - t1 < cfg.base_settle_max_s and not (
+                abs(sc.rail_m() - rail_m) <= cfg.base_settle_m and abs(sc.data.qvel[sc.rail_dofadr]) < 1e-3):
+            self.tick(self.q_cmd)
+        return sc.time - t0
 
     @_charged("settle")
     def settle(self, max_s: float | None = None, at_m: np.ndarray | None = None) -> float:

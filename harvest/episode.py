@@ -18,6 +18,10 @@ States (`State`), per target after one survey:
 * CUT: success when the cutter site is within `cut_tolerance_m` of the *true* pick point at that
   instant; the shoot is then removed from the scene. RETREAT backs out along the approach.
 
+In a row of trees (`scene.row.count` > 1) the arm's base rides a rail along the row: after the first tree,
+TRAVEL drives it to the next tree's station (arm in its ready posture, `controller.move_base`), and the survey
+and targets above run again there (`targets` and `time_budget_s` per tree); every target records its station.
+
 Ground truth is used only to score (and, for the oracle detector, as its input); the arm is driven
 by the estimates alone. The episode stops after `targets` attempts, when the simulated time passes
 `time_budget_s`, or when no reachable candidate is left.
@@ -73,6 +77,7 @@ class State(enum.Enum):
     APPROACH = "approach"
     CUT = "cut"
     RETREAT = "retreat"
+    TRAVEL = "travel"  # a row: the base drives along the rail to the next tree's station
     DONE = "done"
 
 
@@ -85,8 +90,9 @@ class EpisodeConfig(Checked):
     oracle_pixel_noise_px: float = spec(1.0, non_negative("px", 100.0), "oracle keypoint noise std")
     oracle_miss_rate: float = spec(0.0, fraction(), "oracle: probability a detectable shoot is missed")
     localization: LocalizeConfig = field(default_factory=LocalizeConfig)
-    targets: int = spec(10, integer(1, MAX_TARGETS), "K: attempts before the episode ends")
-    time_budget_s: float = spec(120.0, positive("s", 3600.0), "simulated seconds after which no target is started")
+    targets: int = spec(10, integer(1, MAX_TARGETS), "K: attempts before the episode ends (in a row: per tree)")
+    time_budget_s: float = spec(120.0, positive("s", 3600.0), "simulated seconds after which no target is started "
+                                                              "(in a row: per tree, from the arrival at its station)")
     standoff_m: float = spec(0.35, positive("m", 3.0),
                              "camera distance of the separate observation pose (observe=standoff, fallback)")
     # observed from the pre-cut pose, the camera sees the pick point at about 0.22 m (beyond the D435i's 0.175 m)
@@ -157,6 +163,25 @@ class TargetResult:
     rejected: bool = False  # the 3-D check refused it: no attempt spent (not a target unless it was a shoot)
     contact_events: list[str] = field(default_factory=list)  # "state:motion:geom/geom" of each, up to the cut
     note: str = ""
+    tree: int | None = None  # the tree the true shoot grows on (scene.shoot_tree; None when no true shoot matched)
+    station: int = 0  # the row station (= tree index) the arm's base stood at for this attempt
+
+
+@dataclass
+class StationResult:
+    """One station of a row: the base's arrival there and that tree's survey and candidates (targets: see
+    EpisodeResult.targets, by TargetResult.station)."""
+
+    tree: int
+    seed: int
+    base_pos_m: np.ndarray  # (3,) where the base stood (measured after it arrived)
+    arrived_s: float  # simulated time of the arrival (0 for the first station)
+    travel_s: float  # simulated seconds of the drive there (0 for the first station)
+    travel_contacts: int  # arm-tree contact events on the way
+    in_scope: int
+    survey_detected: int
+    unreachable: int
+    rejected: int
 
 
 @dataclass
@@ -172,6 +197,7 @@ class EpisodeResult:
     wall_s: float
     split_s: dict[str, float]
     split_sim_s: dict[str, float] = field(default_factory=dict)  # simulated s per "state:motion" (cycle budget)
+    stations: list[StationResult] = field(default_factory=list)  # one per tree of the row, in the order visited
 
 
 class NullRecorder:
@@ -246,6 +272,7 @@ class Episode:
         self.localizer = TargetLocalizer(detector, self.camera, cfg.localization, PICK_INDEX, self.rs_filter,
                                          self.timer.stage)
         self.frame_index = 0
+        self.station, self.offset = 0, np.zeros(3)  # the row station the base stands at, its offset from the first
         self.state = State.SURVEY
 
     # ------------------------------------------------------------------ helpers
@@ -322,7 +349,7 @@ class Episode:
         cfg = self.config
         found, frames = [], []
         for aim in cfg.survey_points_m:
-            aim = np.asarray(aim, float)
+            aim = np.asarray(aim, float) + self.offset  # the survey points are the first tree's: moved with the base
             view = approach_axis(aim, self.base)
             with self.timer.stage("ik"):
                 res = self.ik.solve(aim - cfg.survey_standoff_m * view, view, q0=self.controller.q_cmd,
@@ -496,7 +523,8 @@ class Episode:
                            keypoints_est_world_m=loc.keypoints_world, keypoints_gt_world_m=gt,
                            keypoint_error_mm=err, pick_error_mm=float(err[PICK_INDEX]), rule_used=loc.rule_used,
                            frames_used=[int(x) for x in loc.frames_used], sigma_m=[float(x) for x in loc.sigma_m],
-                           reported=loc.status != Status.NOT_REPORTED)
+                           reported=loc.status != Status.NOT_REPORTED,
+                           tree=int(sc.shoot_tree[gi]) if gi is not None else None, station=self.station)
         self.recorder.localization(loc, gt, frames)
         pick = loc.keypoints_world[PICK_INDEX]
 
@@ -564,16 +592,36 @@ class Episode:
         return res
 
     # ------------------------------------------------------------------ run
-    def run(self) -> EpisodeResult:
+    def go_to_station(self, k: int) -> tuple[float, int]:
+        """Drive the base along the row's rail to tree k's station with the arm in its ready posture, and aim the
+        IK at the base where it now stands; returns (simulated s on the way, arm-tree contact events on the way)."""
+        sc = self.scene
+        contacts0 = self.controller.contact_events
+        self._set_state(State.TRAVEL, station=k)
+        t0 = sc.time
+        self.controller.move_joints(self.ik.nominal_q)
+        self.controller.settle()
+        self.controller.move_base(sc.station_rail_m(k))
+        self.station, self.offset = k, sc.station_base_pos_m(k) - sc.station_base_pos_m(0)
+        self.base = sc.base_pos_m()
+        with self.timer.stage("ik"):
+            self.ik = ArmIK(sc.arm_config_here(), sc.intrinsics.fovy_deg, self.config.ik)
+        self.controller.ik = self.ik
+        return sc.time - t0, self.controller.contact_events - contacts0
+
+    def harvest_station(self, results: list[TargetResult], travel_s: float = 0.0,
+                        travel_contacts: int = 0) -> StationResult:
+        """Survey the tree in front of the base and work through its candidates, appending to `results`: at most
+        `targets` attempts, none started `time_budget_s` after the arrival; then the in-scope shoots the survey
+        missed."""
         cfg = self.config
+        t_arrived = self.scene.time
         self.unreachable = 0
-        self.recorder.static(self.scene, self.intr)
+        self.rejected = 0
         self._set_state(State.SURVEY)
         cands = self.survey()
-        results: list[TargetResult] = []
         attempts = 0
-        self.rejected = 0
-        while attempts < cfg.targets and self.scene.time < cfg.time_budget_s:
+        while attempts < cfg.targets and self.scene.time - t_arrived < cfg.time_budget_s:
             self._set_state(State.SELECT, attempted=attempts, candidates=len(cands))
             chosen = self.select(cands)
             if chosen is None:
@@ -594,15 +642,28 @@ class Episode:
                 gi = int(np.flatnonzero(self.scene.shoot_ids == sid)[0])
                 gt = self.scene.keypoints_world()[gi].copy()
                 results.append(TargetResult(sid, False, np.full((8, 3), np.nan), gt, np.full(8, np.nan), float("nan"),
-                                            ["none"] * 8, [0] * 8, [float("nan")] * 8, note="missed in the survey"))
+                                            ["none"] * 8, [0] * 8, [float("nan")] * 8, note="missed in the survey",
+                                            tree=int(self.scene.shoot_tree[gi]), station=self.station))
+        k = self.station
+        return StationResult(k, cfg.scene.row.tree_seed(cfg.scene.tree, k), self.base.copy(), t_arrived, travel_s,
+                             travel_contacts, len(self.in_scope), sum(1 for s in self.in_scope if s in self.survey_hits),
+                             self.unreachable, self.rejected)
+
+    def run(self) -> EpisodeResult:
+        """Every station of the row in turn (one tree: the one in front of the base): survey, harvest."""
+        cfg = self.config
+        self.recorder.static(self.scene, self.intr)
+        results: list[TargetResult] = []
+        stations = []
+        for k in range(cfg.scene.row.count):
+            stations.append(self.harvest_station(results, *(self.go_to_station(k) if k else ())))
         self._set_state(State.DONE)
         if self.rs_filter is not None:
             self.rs_filter.close()
-        in_scope = len(self.in_scope)
-        detected = sum(1 for s in self.in_scope if s in self.survey_hits)
-        return EpisodeResult(cfg, results, in_scope, detected, self.unreachable, self.rejected,
+        return EpisodeResult(cfg, results, sum(s.in_scope for s in stations), sum(s.survey_detected for s in stations),
+                             sum(s.unreachable for s in stations), sum(s.rejected for s in stations),
                              sum(r.contacts for r in results), self.scene.time, self.timer.wall_s(),
-                             self.timer.split(), dict(self.controller.budget.seconds))
+                             self.timer.split(), dict(self.controller.budget.seconds), stations)
 
 
 def run_episode(config: EpisodeConfig, recorder=None, progress=None, scene: Scene | None = None) -> EpisodeResult:

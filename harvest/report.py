@@ -10,13 +10,19 @@ import numpy as np
 from harvest.metrics import episode_metrics
 from sim.recording import write_json_atomic
 
-REPORT_KEYS: tuple[str, ...] = ("teasim_version", "status", "seed", "config", "targets", "metrics", "timing")
+REPORT_KEYS: tuple[str, ...] = ("teasim_version", "status", "seed", "config", "targets", "metrics", "timing", "row")
 STATUSES: tuple[str, ...] = ("complete", "unstable")  # unstable: the physics watchdog stopped the episode
 TARGET_KEYS: tuple[str, ...] = ("shoot_id", "detected", "keypoints_est_world_m", "keypoints_gt_world_m",
                                 "keypoint_error_mm", "pick_error_mm", "fusion", "cut", "cycle_time_s")
 METRIC_KEYS: tuple[str, ...] = ("pck", "oks_mean", "pick_error_mm_median", "detection_rate",
                                 "localization_success_rate", "harvest_success_rate", "cycle_time_s_mean",
                                 "arm_tree_contacts")
+# The counts of a tree of the row and of the whole row (`row.trees[k].counts`, `row.totals`): the row's are the sums
+# of its trees'.
+COUNT_KEYS: tuple[str, ...] = ("targets", "detected", "localized", "cuts_attempted", "cuts_successful",
+                               "arm_tree_contacts", "in_scope_shoots", "survey_detected", "unreachable_candidates",
+                               "rejected_candidates", "travel_arm_tree_contacts")
+TREE_KEYS: tuple[str, ...] = ("tree", "seed", "station_base_pos_m", "arrived_s", "travel_s", "counts", "metrics")
 
 
 def _num(x, digits: int = 6):
@@ -61,26 +67,64 @@ def target_entry(t) -> dict:
         "arm_tree_contacts": int(t.contacts),
         "arm_tree_contact_events": list(t.contact_events),
         "note": t.note,
+        "tree": t.tree,
+        "station": int(t.station),
     }
+
+
+def _counts(targets: list, tolerance_mm: float, in_scope: int, survey_detected: int, unreachable: int,
+            rejected: int, travel_contacts: int) -> dict:
+    picks = np.array([t.pick_error_mm for t in targets if t.detected], float)
+    return {"targets": len(targets), "detected": sum(bool(t.detected) for t in targets),
+            "localized": int(np.sum(picks < tolerance_mm)), "cuts_attempted": sum(bool(t.cut_attempted) for t in targets),
+            "cuts_successful": sum(bool(t.cut_success) for t in targets),
+            "arm_tree_contacts": sum(int(t.contacts) for t in targets), "in_scope_shoots": int(in_scope),
+            "survey_detected": int(survey_detected), "unreachable_candidates": int(unreachable),
+            "rejected_candidates": int(rejected), "travel_arm_tree_contacts": int(travel_contacts)}
+
+
+def _metrics(targets: list, tolerance_mm: float, contacts: int, in_scope: int, unreachable: int, rejected: int) -> dict:
+    metrics = episode_metrics(targets, tolerance_mm, contacts)
+    metrics["in_scope_shoots"] = in_scope
+    metrics["unreachable_candidates"] = unreachable
+    metrics["rejected_candidates"] = rejected
+    return {k: (_num(v) if isinstance(v, float) else v) for k, v in metrics.items()}
+
+
+def row_entry(result) -> dict:
+    """The report's `row`: per tree (its station, the base's arrival, its targets' counts and metrics) and the row's
+    totals, counted over the whole episode (so that the sum of the trees' is a check, not a definition)."""
+    tol = result.config.localization_tolerance_m * 1000
+    trees = []
+    for s in result.stations:
+        mine = [t for t in result.targets if t.station == s.tree]
+        trees.append({"tree": s.tree, "seed": s.seed, "station_base_pos_m": _nested(s.base_pos_m, 7),
+                      "arrived_s": _num(s.arrived_s, 4), "travel_s": _num(s.travel_s, 4),
+                      "counts": _counts(mine, tol, s.in_scope, s.survey_detected, s.unreachable, s.rejected,
+                                        s.travel_contacts),
+                      "metrics": _metrics(mine, tol, sum(int(t.contacts) for t in mine), s.in_scope, s.unreachable,
+                                          s.rejected)})
+    totals = _counts(result.targets, tol, result.in_scope, result.survey_detected, result.unreachable,
+                     result.rejected, sum(s.travel_contacts for s in result.stations))
+    row = result.config.scene.row
+    return {"count": row.count, "spacing_m": row.spacing_m, "trees": trees, "totals": totals}
 
 
 def build_report(result, version: str) -> dict:
     """The report dict of an EpisodeResult."""
     cfg = result.config
-    metrics = episode_metrics(result.targets, cfg.localization_tolerance_m * 1000, result.contacts)
-    metrics["in_scope_shoots"] = result.in_scope
-    metrics["unreachable_candidates"] = result.unreachable
-    metrics["rejected_candidates"] = result.rejected
     return {
         "teasim_version": version,
         "status": "complete",
         "seed": int(cfg.scene.seed),
         "config": jsonable(cfg.to_dict()),
         "targets": [target_entry(t) for t in result.targets],
-        "metrics": {k: (_num(v) if isinstance(v, float) else v) for k, v in metrics.items()},
+        "metrics": _metrics(result.targets, cfg.localization_tolerance_m * 1000, result.contacts, result.in_scope,
+                            result.unreachable, result.rejected),
         "timing": {"wall_s": round(result.wall_s, 3), "sim_s": round(result.sim_s, 4),
                    "split_wall_s": {k: round(v, 3) for k, v in result.split_s.items()},
                    "split_sim_s": {k: round(v, 4) for k, v in result.split_sim_s.items()}},
+        "row": row_entry(result),
     }
 
 
@@ -88,7 +132,7 @@ def unstable_report(config, error: Exception, version: str) -> dict:
     """The report of an episode the physics watchdog stopped: status 'unstable', the error, the config, no
     targets and no metrics (never a success)."""
     return {"teasim_version": version, "status": "unstable", "error": str(error), "seed": int(config.scene.seed),
-            "config": jsonable(config.to_dict()), "targets": [], "metrics": None, "timing": None}
+            "config": jsonable(config.to_dict()), "targets": [], "metrics": None, "timing": None, "row": None}
 
 
 def check_report(report: dict) -> None:
@@ -112,6 +156,13 @@ def check_report(report: dict) -> None:
     for k in ("wall_s", "sim_s"):
         if k not in report["timing"]:
             raise ValueError(f"timing misses {k!r}")
+    for i, tree in enumerate(report["row"]["trees"]):
+        for k in TREE_KEYS:
+            if k not in tree:
+                raise ValueError(f"row.trees[{i}] misses {k!r}")
+    for k in COUNT_KEYS:
+        if k not in report["row"]["totals"]:
+            raise ValueError(f"row.totals misses {k!r}")
 
 
 def write_report(path: Path, report: dict) -> None:

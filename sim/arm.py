@@ -161,23 +161,25 @@ def _quat_rx(alpha: float) -> list[float]:
     return [math.cos(alpha / 2), math.sin(alpha / 2), 0.0, 0.0]
 
 
-def add_pedestal(spec: mujoco.MjSpec, cfg: ArmConfig) -> float:
-    """The pedestal whose top is cfg.base_pos_m; returns the base yaw in rad."""
+def add_pedestal(spec: mujoco.MjSpec, cfg: ArmConfig, parent: mujoco.MjsBody | None = None) -> float:
+    """The pedestal whose top is cfg.base_pos_m (in `parent`'s frame: the world, or a row's rail carriage at
+    the origin); returns the base yaw in rad."""
     bx, by, bz = cfg.base_pos_m
-    ped = spec.worldbody.add_body(name="pedestal", pos=[bx, by, 0.0])
+    ped = (spec.worldbody if parent is None else parent).add_body(name="pedestal", pos=[bx, by, 0.0])
     ped.add_geom(name="pedestal_col", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.12, 0.12, bz / 2], pos=[0, 0, bz / 2],
                  rgba=[0.35, 0.35, 0.38, 1], contype=0, conaffinity=0)
     return math.radians(cfg.base_yaw_deg)
 
 
-def add_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> None:
-    """Add pedestal, arm, cutter, wrist camera and position actuators to spec (the UR5e, or cfg.mjcf_path)."""
+def add_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float, parent: mujoco.MjsBody | None = None) -> None:
+    """Add pedestal, arm, cutter, wrist camera and position actuators to spec (the UR5e, or cfg.mjcf_path), on
+    `parent` (default the world body; a row's rail carriage, whose frame is the world's at rail position 0)."""
     if cfg.mjcf_path is not None:
-        attach_mjcf_arm(spec, cfg, fovy_deg)
+        attach_mjcf_arm(spec, cfg, fovy_deg, parent)
         return
-    wb = spec.worldbody
+    wb = spec.worldbody if parent is None else parent
     bx, by, bz = cfg.base_pos_m
-    yaw = add_pedestal(spec, cfg)
+    yaw = add_pedestal(spec, cfg, parent)
     base = wb.add_body(name="arm_base", pos=[bx, by, bz], quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
     base.add_geom(name="arm_base_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.075, 0.04], pos=[0, 0, 0.04],
                   rgba=[0.6, 0.62, 0.65, 1], contype=0, conaffinity=0, mass=4.0)
@@ -247,7 +249,8 @@ def load_mjcf_arm(path: str | Path, field: str = "arm.mjcf_path") -> tuple[mujoc
     return child, joints
 
 
-def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> None:
+def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float,
+                    parent: mujoco.MjsBody | None = None) -> None:
     """Attach the MJCF arm of cfg.mjcf_path on a pedestal at cfg.base_pos_m (yawed by base_yaw_deg) with
     MjSpec.attach, its names prefixed MJCF_PREFIX: its geoms get the arm's contact convention (touch the tree,
     not each other), its bodies gravity compensation, its own actuators are replaced by position servos
@@ -262,8 +265,9 @@ def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float) -> Non
         if body.name != "world":
             body.gravcomp = 1.0
     bx, by, bz = cfg.base_pos_m
-    yaw = add_pedestal(spec, cfg)
-    frame = spec.worldbody.add_frame(pos=[bx, by, bz], quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+    yaw = add_pedestal(spec, cfg, parent)
+    frame = (spec.worldbody if parent is None else parent).add_frame(
+        pos=[bx, by, bz], quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
     spec.attach(child, frame=frame, prefix=MJCF_PREFIX)
     cutter, camera = arm_site_names(cfg)
     site = spec.site(camera)

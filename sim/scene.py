@@ -36,6 +36,9 @@ from sim.wind import WindConfig, WindField, cross, drag_forces
 
 FREE_CAMERA = "free_cam"
 MAX_ARM_GAP_M = 2.0
+RAIL_JOINT, RAIL_ACTUATOR = "base_rail", "act_base_rail"  # a row's rail carriage under the arm's pedestal
+RAIL_OVERHANG_M = 0.5  # the rail runs this far past the first and the last station
+RAIL_CARRIAGE_KG = 20.0
 STABILITY_MARGIN = 0.9  # of the linear stability limit: room for large deflections, drag and contacts
 BAD_QACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
@@ -229,13 +232,43 @@ class Scene:
             handles.drag += more.drag
             handles.joints += more.joints
             handles.tree_geoms += more.tree_geoms
-        add_arm(spec, cfg.arm, self.intrinsics.fovy_deg)
+        add_arm(spec, cfg.arm, self.intrinsics.fovy_deg, self._add_rail(spec))
         configure_mujoco_camera(spec.camera(CAMERA_NAME), self.intrinsics)
         configure_mujoco_camera(spec.camera(FREE_CAMERA), self.intrinsics)
         self.tree_modes = finalize_tree(spec, handles, cfg.tree.damping_ratio)
         if self._check_time_step:
             check_time_step(cfg, self.tree_modes)
         return spec, handles, lighting
+
+    def _add_rail(self, spec: mujoco.MjSpec) -> mujoco.MjsBody | None:
+        """For a row of more than one tree: a rail on the ground along the row under the arm's pedestal and a
+        carriage on a slide joint (RAIL_JOINT, 0 at the first station) driven by a position servo (RAIL_ACTUATOR,
+        row.rail_kp_n_per_m / rail_kv_ns_per_m): the body the arm is built on. None (the arm on the ground, as
+        before) for one tree."""
+        row, arm = self.config.row, self.config.arm
+        if row.count == 1:
+            return None
+        u = row.direction()
+        length = (row.count - 1) * row.spacing_m
+        mid = np.array([arm.base_pos_m[0], arm.base_pos_m[1], 0.0]) + 0.5 * length * u
+        yaw = math.atan2(u[1], u[0])
+        quat = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        spec.worldbody.add_geom(name="rail", type=mujoco.mjtGeom.mjGEOM_BOX, pos=(mid + [0, 0, 0.01]).tolist(),
+                                quat=quat, size=[0.5 * length + RAIL_OVERHANG_M, 0.08, 0.01],
+                                rgba=[0.45, 0.45, 0.47, 1], contype=0, conaffinity=0)
+        carriage = spec.worldbody.add_body(name="rail_carriage", pos=[0.0, 0.0, 0.0])
+        carriage.add_joint(name=RAIL_JOINT, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=u.tolist(),
+                           range=[-RAIL_OVERHANG_M, length + RAIL_OVERHANG_M], limited=mujoco.mjtLimited.mjLIMITED_TRUE)
+        carriage.add_geom(name="rail_carriage_geom", type=mujoco.mjtGeom.mjGEOM_BOX,
+                          pos=[arm.base_pos_m[0], arm.base_pos_m[1], 0.035], quat=quat, size=[0.2, 0.16, 0.015],
+                          rgba=[0.3, 0.3, 0.32, 1], contype=0, conaffinity=0, mass=RAIL_CARRIAGE_KG)
+        kp, kv = row.rail_kp_n_per_m, row.rail_kv_ns_per_m
+        spec.add_actuator(name=RAIL_ACTUATOR, target=RAIL_JOINT, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                          gaintype=mujoco.mjtGain.mjGAIN_FIXED, biastype=mujoco.mjtBias.mjBIAS_AFFINE,
+                          gainprm=[kp] + [0] * 9, biasprm=[0, -kp, -kv] + [0] * 7,
+                          ctrlrange=[-RAIL_OVERHANG_M, length + RAIL_OVERHANG_M],
+                          ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE)
+        return carriage
 
     def _row_layouts(self) -> list:
         """The first tree as generated, then the rest of the row moved to their trunks, shoots numbered on."""
@@ -248,10 +281,27 @@ class Scene:
         return layouts
 
     def station_base_pos_m(self, tree: int) -> np.ndarray:
-        """Where the arm's base would stand to face tree `tree` as it faces the first (what a moving base needs)."""
+        """Where the arm's base stands to face tree `tree` as it faces the first (rail position station_rail_m)."""
         if not 0 <= tree < self.config.row.count:
             raise ConfigError("tree", tree, f"must be in [0, {self.config.row.count - 1}]")
         return np.asarray(self.config.arm.base_pos_m, float) + self.config.row.offsets_m()[tree]
+
+    def station_rail_m(self, tree: int) -> float:
+        """Rail position (m along the row from the first station) of tree `tree`'s station."""
+        self.station_base_pos_m(tree)  # checks the index
+        return tree * self.config.row.spacing_m
+
+    def base_pos_m(self) -> np.ndarray:
+        """Where the arm's base (the pedestal top) is now: arm.base_pos_m moved by the rail carriage."""
+        return self.data.xpos[self.pedestal_body] + [0.0, 0.0, self.config.arm.base_pos_m[2]]
+
+    def rail_m(self) -> float:
+        """The carriage's rail position now (0 for a one-tree scene, which has no rail)."""
+        return 0.0 if self.rail_qadr is None else float(self.data.qpos[self.rail_qadr])
+
+    def arm_config_here(self) -> ArmConfig:
+        """The arm's config with its base where it stands now (for kinematics on an arm-alone model: sim.ik)."""
+        return dataclasses.replace(self.config.arm, base_pos_m=tuple(float(x) for x in self.base_pos_m()))
 
     def _index(self) -> None:
         """Id lookups for sites, geoms, drag elements and arm joints."""
@@ -290,6 +340,11 @@ class Scene:
         self.tree_geom_mask[self.tree_geom_ids] = True
         self.drag_shoot = np.array([self.geom_shoot[name2id(mujoco.mjtObj.mjOBJ_GEOM, e.geom)] for e in drag])
         self.cutter_site = name2id(mujoco.mjtObj.mjOBJ_SITE, self.arm_desc.cutter_site)
+        self.pedestal_body = name2id(mujoco.mjtObj.mjOBJ_BODY, "pedestal")
+        rail = name2id(mujoco.mjtObj.mjOBJ_JOINT, RAIL_JOINT)
+        self.rail_qadr = int(m.jnt_qposadr[rail]) if rail >= 0 else None
+        self.rail_dofadr = int(m.jnt_dofadr[rail]) if rail >= 0 else None
+        self.rail_actuator = name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, RAIL_ACTUATOR) if rail >= 0 else None
         self.removed = np.zeros(len(self.shoot_ids), dtype=bool)
         self.drag_active = np.ones(len(drag), dtype=bool)
         # As built: what remove_shoot changes and reset restores.
@@ -492,11 +547,11 @@ class Scene:
         """Kinematically place the wrist camera at a standoff from target, looking at it."""
         target = np.asarray(target_m, float)
         if view_dir is None:  # from the arm base towards the target, horizontal component only
-            base = np.asarray(self.config.arm.base_pos_m, float)
+            base = self.base_pos_m()
             view_dir = target - base
             view_dir[2] = 0.25 * view_dir[2]
         q0 = self.data.qpos[self.arm_qadr].copy()
-        res = aim_camera(self.config.arm, self.intrinsics.fovy_deg, q0, target, standoff_m, view_dir,
+        res = aim_camera(self.arm_config_here(), self.intrinsics.fovy_deg, q0, target, standoff_m, view_dir,
                          seed=self.episode_seed)
         self.set_arm_q(res.q)
         return res
@@ -550,8 +605,8 @@ class Scene:
         return len(self.arm_tree_contact_pairs())
 
     def nearest_shoot(self) -> int:
-        """Index of the shoot whose pick point is nearest the arm base."""
-        base = np.asarray(self.config.arm.base_pos_m, float)
+        """Index of the shoot whose pick point is nearest the arm base (where it stands now)."""
+        base = self.base_pos_m()
         d = np.linalg.norm(self.keypoints_world()[:, -1] - base, axis=1)
         d[self.removed] = np.inf
         return int(np.argmin(d))

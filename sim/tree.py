@@ -69,6 +69,10 @@ class RowConfig(Checked):
     direction_deg: float = spec(90.0, Number(unit="deg"),
                                 "azimuth the row runs along (90: +y, across the arm's view of the first tree)")
     seeds: tuple[int, ...] = spec((), Seq(integer(0)), "one tree seed per tree, or none for tree.seed + k")
+    # the arm's base rides a rail along the row (rows of more than one tree): a carriage on a slide joint
+    rail_kp_n_per_m: float = spec(20000.0, positive("N/m", 1e7), "position servo of the rail carriage: gain ...")
+    rail_kv_ns_per_m: float = spec(5000.0, positive("N s/m", 1e7), "... and damping (about 120 kg carriage, "
+                                                                 "pedestal and arm: overdamped)")
 
     def check(self) -> None:
         if self.seeds and len(self.seeds) != self.count:
@@ -76,8 +80,12 @@ class RowConfig(Checked):
 
     def offsets_m(self) -> np.ndarray:
         """(count, 3) trunk positions."""
+        return np.outer(np.arange(self.count) * self.spacing_m, self.direction())
+
+    def direction(self) -> np.ndarray:
+        """Unit vector along the row (horizontal)."""
         th = math.radians(self.direction_deg)
-        return np.outer(np.arange(self.count) * self.spacing_m, [math.cos(th), math.sin(th), 0.0])
+        return np.array([math.cos(th), math.sin(th), 0.0])
 
     def tree_seed(self, tree: TreeConfig, k: int) -> int:
         return int(self.seeds[k]) if self.seeds else tree.seed + k

@@ -12,6 +12,7 @@ from harvest.episode import EpisodeConfig
 from perception.checks import flag
 from sim.errors import ConfigError, SimulationError
 from sim.scene import SceneConfig
+from sim.tree import RowConfig
 from sim.wind import WindConfig
 
 EPISODE_OUTPUTS = ("report.json", "episode.rrd")
@@ -27,8 +28,11 @@ FLAGS_HELP = {
     "threshold_m": "T, the adaptive fusion threshold on the depth std in metres (default 0.01)",
     "fusion": "fusion rule (default kalman: every frame deprojected and fused in 3-D by a motion model; adaptive "
               "is the paper's depth rule)",
-    "targets": "K, number of shoots to attempt before the episode ends",
-    "time_budget_s": "simulated seconds after which no new target is started",
+    "targets": "K, number of shoots to attempt before the episode ends (with --trees: per tree)",
+    "time_budget_s": "simulated seconds after which no new target is started (with --trees: per tree, from the "
+                     "arrival at its station)",
+    "trees": "a row of this many trees (spacing and per-tree seeds from the config's [row]); the arm's base rides a "
+             "rail along the row and visits each tree's station in turn (default: the config's row.count)",
     "standoff_m": "camera distance to the shoot at the standoff observation pose (--observe standoff, and the "
                   "fallback view when the pre-cut view misses the pick point)",
     "observe": "precut: the N frames are taken from the pre-cut pose 12 cm before the pick point, no transfer "
@@ -58,6 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, help=FLAGS_HELP["config"])
     p.add_argument("--seed", **flag(SceneConfig, "seed", FLAGS_HELP["seed"], default=None))
     p.add_argument("--wind-speed", **flag(WindConfig, "mean_speed_mps", FLAGS_HELP["wind_speed"], default=None))
+    p.add_argument("--trees", **flag(RowConfig, "count", FLAGS_HELP["trees"], default=None))
     p.add_argument("--detector", default=None, help=FLAGS_HELP["detector"])
     p.add_argument("--frames", type=int, default=10, metavar="N", help=FLAGS_HELP["frames"])
     p.add_argument("--threshold-m", type=float, default=0.01, metavar="T", help=FLAGS_HELP["threshold_m"])
@@ -112,12 +117,25 @@ def build_episode_config(args: argparse.Namespace):
         if exc.field in ("--seed", "--wind-speed", "config"):
             raise
         raise ConfigError("--config", f"{args.config}: {exc.field}", str(exc)) from None
-    scene = with_arm(scene, args)
+    scene = with_trees(with_arm(scene, args), args.trees)
     loc = LocalizeConfig(frames=args.frames, threshold_m=args.threshold_m, rule=args.fusion)
     return EpisodeConfig(scene=scene, detector=detector, localization=loc, targets=args.targets,
                          time_budget_s=args.time_budget_s, standoff_m=args.standoff_m,
                          cut_tolerance_m=args.tolerance_m, localization_tolerance_m=args.tolerance_m,
                          approach=args.approach, observe=args.observe)
+
+
+def with_trees(scene, trees: int | None):
+    """The scene with a row of `trees` trees (None: the config's); a row the config cannot hold (its row.seeds
+    of another length, a spacing the canopies overlap at) is a ConfigError naming --trees."""
+    import dataclasses
+
+    if trees is None:
+        return scene
+    try:
+        return dataclasses.replace(scene, row=dataclasses.replace(scene.row, count=trees))
+    except ConfigError as exc:
+        raise ConfigError("--trees", trees, f"{exc.field}: {exc.reason}") from None
 
 
 def with_arm(scene, args: argparse.Namespace):
@@ -147,13 +165,23 @@ def summary_table(report: dict) -> str:
     """Per-target lines and the stage rates beside Li et al. (2024)."""
     from harvest.metrics import comparison_rows
 
-    lines = [f"{'shoot':>5} {'detected':>8} {'pick err mm':>11} {'cut err mm':>10} {'cut':>4} {'cycle s':>7}  note"]
+    row = report["row"]
+    lines = [f"{'tree':>4} {'shoot':>5} {'detected':>8} {'pick err mm':>11} {'cut err mm':>10} {'cut':>4} "
+             f"{'cycle s':>7}  note"]
     fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
     for t in report["targets"]:
-        lines.append(f"{fmt(t['shoot_id'], 'd'):>5} {str(t['detected']):>8} {fmt(t['pick_error_mm'], '.2f'):>11} "
+        lines.append(f"{t['station']:>4d} {fmt(t['shoot_id'], 'd'):>5} {str(t['detected']):>8} "
+                     f"{fmt(t['pick_error_mm'], '.2f'):>11} "
                      f"{fmt(t['cut']['error_mm'], '.2f'):>10} {'ok' if t['cut']['success'] else '-':>4} "
                      f"{fmt(t['cycle_time_s'], '.2f'):>7}  {t['note']}")
     m = report["metrics"]
+    if row["count"] > 1:
+        lines.append("")
+        lines.append(f"{'tree':>4} {'seed':>5} {'targets':>7} {'cut ok':>6} {'in scope':>8} {'arrived s':>9}")
+        for tr in row["trees"] + [{"tree": "row", "seed": "", "counts": row["totals"], "arrived_s": None}]:
+            c = tr["counts"]
+            lines.append(f"{tr['tree']:>4} {tr['seed']:>5} {c['targets']:>7} {c['cuts_successful']:>6} "
+                         f"{c['in_scope_shoots']:>8} {fmt(tr['arrived_s'], '.1f'):>9}")
     lines.append("")
     lines.append(f"{'metric':<28} {'episode':>10} {'Li et al. 2024':>15}")
     for name, ours, ref in comparison_rows(m):
@@ -179,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = build_episode_config(args)
     out = Path(args.out)
-    bar = tqdm(total=cfg.targets, desc="episode", unit="target", disable=not sys.stderr.isatty())
+    bar = tqdm(total=cfg.targets * cfg.scene.row.count, desc="episode", unit="target", disable=not sys.stderr.isatty())
 
     def progress(state: str, info: dict) -> None:
         if state == "target":
