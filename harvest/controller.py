@@ -10,7 +10,9 @@ with branches are simulated rather than assumed. Two kinds of motion:
 
 The servos are PD position actuators, force = kp (ctrl - q) - kv qdot, which lag a moving target by
 (kv / kp) qdot (0.2 s on the big joints). The controller therefore sends ctrl = q_des + (kv / kp) qdot_des:
-velocity feed-forward, so the force becomes kp (q_des - q) + kv (qdot_des - qdot).
+velocity feed-forward, so the force becomes kp (q_des - q) + kv (qdot_des - qdot). What is left (inertia
+during a re-orienting approach: 3-7 mm at the cut, decaying with kv / kp) the outer loop on the measured joints
+removes: ctrl += joint_feedback_gain (q_des - q), a stiffness of (1 + gain) kp (0 = the setpoint alone).
 
 Every physics step is checked for arm-tree contacts; a contact *event* is an (arm geom, tree geom)
 pair that touches now and did not one step earlier.
@@ -43,6 +45,8 @@ class ControllerConfig(Checked):
     approach_speed_m_s: float = spec(0.5, positive("m/s", 2.0), "peak cutter speed along an approach (UR5e tool: 1 m/s)")
     retreat_speed_m_s: float = spec(1.0, positive("m/s", 2.0), "peak cutter speed backing out after a cut")
     ik_iters_per_tick: int = spec(3, integer(1, 100), "IK iterations per control tick (servo)")
+    joint_feedback_gain: float = spec(2.0, Number(0.0, 10.0), "outer loop on the measured joints: the servo setpoint "
+                                      "is the command plus this times (command - measured); 0 = setpoint = command")
     settle_speed_rad_s: float = spec(0.02, positive("rad/s"), "settled: every joint slower than this ...")
     settle_error_rad: float = spec(1e-3, positive("rad"), "... and this close to its command")
     settle_max_s: float = spec(0.1, non_negative("s"), "longest wait for settling")
@@ -163,6 +167,8 @@ class ArmController:
         """Send one joint target (with its velocity for feed-forward) and run one control period."""
         self.q_cmd = np.asarray(q_target, float).copy()
         ctrl = self.q_cmd if qdot_target is None else self.q_cmd + self.kv_over_kp * qdot_target
+        if self.config.joint_feedback_gain > 0:  # stiffer tracking from the encoders: lag decays (1 + gain)x faster
+            ctrl = ctrl + self.config.joint_feedback_gain * (self.q_cmd - self.q)
         self.scene.data.ctrl[self.scene.arm_actuators] = np.clip(ctrl, self.ctrl_range[:, 0], self.ctrl_range[:, 1])
         self.step_physics(self.steps_per_tick)
         if self.on_tick is not None:

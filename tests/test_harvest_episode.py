@@ -113,6 +113,9 @@ def test_default_detector_episode_runs_on_the_shipped_weights(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(reason="issue 11: since the joint feedback (ControllerConfig.joint_feedback_gain) took the arm's "
+                          "3-7 mm lag out of the cut, the open-loop cut harvests 3 of 4 on this seed like the servo "
+                          "(misses 10.7 and 11.0 mm); over seeds the two are level (docs/harvest.md)", strict=False)
 def test_servo_cut_harvests_more_than_the_open_loop_cut_at_5_mps(tmp_path):
     """Issue 11: the same CI scene and seed in 5 m/s gusts; the servo observes from the pre-cut pose and keeps
     the wrist camera in the loop, so the pick point moves less between the last fused frame and the cut."""

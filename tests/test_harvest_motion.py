@@ -80,3 +80,46 @@ def test_leaf_obstacles_add_leaf_capsules_to_the_ik_model_only_when_asked():
     assert len(leaves) == len(with_leaves) - len(wood)
     # a leaf capsule is no thicker than half a leaf's width (<= 0.45 * 0.088 m) and no longer than a leaf
     assert all(0 < c.radius_m <= 0.045 and np.linalg.norm(c.p1 - c.p0) <= 0.2 for c in leaves)
+
+
+def test_the_cutter_reaches_its_goal_before_the_cut_with_the_joint_feedback():
+    """Issue 11: the approach re-orients the cutter from the survey estimate's pre-cut pose to the fused stem's
+    axis, and at the cut the PD servos (kv / kp = 0.2 s) still lagged that path by 3-7 mm after the 0.1 s settle;
+    the outer loop on the measured joints (joint_feedback_gain) brings the cutter within cut_ready_m of its goal
+    inside the settle. joint_feedback_gain = 0 (the setpoint is the command, as before) stays available."""
+    import dataclasses
+    from pathlib import Path
+
+    from harvest.controller import ControllerConfig
+    from harvest.episode import Episode, EpisodeConfig
+    from sim.keypoints import PICK_INDEX
+    from sim.scene import SceneConfig
+
+    ci = SceneConfig.from_toml(Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml")
+    scene = dataclasses.replace(ci, wind=dataclasses.replace(ci.wind, mean_speed_mps=0.0))  # no sway: the arm only
+    default = ControllerConfig()
+    errors = {}
+    for gain in (0.0, default.joint_feedback_gain):
+        cfg = EpisodeConfig(scene=scene, detector="oracle",
+                            controller=dataclasses.replace(default, joint_feedback_gain=gain))
+        ep = Episode(cfg)
+        try:
+            errors[gain] = []
+            for kp in ep.scene.keypoints_world():
+                pick = kp[PICK_INDEX]
+                survey, fused = ep._plan(pick, None), ep._plan(pick, kp[PICK_INDEX - 1] - pick, standoff=False)
+                if survey is None or fused is None:
+                    continue
+                ep.controller.move_joints(survey["q_pre"])  # the episode's observation pose
+                ep.controller.settle()
+                ep.controller.hold(0.1)  # N frames
+                ep.controller.move_linear(pick, fused["axis"], up=fused["up"])
+                assert ep.controller.settle(at_m=pick) <= cfg.controller.cut_settle_max_s + 1.01 / cfg.controller.control_hz
+                errors[gain].append(float(np.linalg.norm(ep.controller.cutter_pos() - pick)))
+                ep.controller.move_linear(pick - cfg.retreat_m * fused["axis"], fused["axis"], up=fused["up"])
+        finally:
+            ep.scene.close()
+    print({g: np.round(np.array(e) * 1000, 2) for g, e in errors.items()})
+    assert len(errors[0.0]) >= 3
+    assert max(errors[default.joint_feedback_gain]) <= default.cut_ready_m
+    assert max(errors[0.0]) > 2 * default.cut_ready_m  # the lag the feedback removes
