@@ -41,7 +41,20 @@ from harvest.controller import ArmController, ControllerConfig
 from harvest.detectors import build_detector, resolve_detector
 from harvest.survey import Candidate, ShootLimits, implausible_shoot, merge_candidates
 from harvest.timing import StageTimer
-from perception.checks import Checked, Flag, Number, OneOf, Seq, Text, fraction, integer, non_negative, positive, spec
+from perception.checks import (
+    Checked,
+    Flag,
+    Maybe,
+    Number,
+    OneOf,
+    Seq,
+    Text,
+    fraction,
+    integer,
+    non_negative,
+    positive,
+    spec,
+)
 from perception.deproject import Intrinsics
 from perception.errors import ConfigError
 from perception.metrics3d import keypoint_errors_mm
@@ -87,6 +100,9 @@ class EpisodeConfig(Checked):
 
     scene: SceneConfig = field(default_factory=SceneConfig)
     detector: str = spec("ecs-tea", Text(), "ecs-tea (the shipped weights) or oracle (ground truth + pixel noise)")
+    pick_refiner: str | None = spec(None, Maybe(Text()), "ECS-Tea's optional second stage: a pick-refiner weights file "
+                                    "(teasim refiner) that re-places the pick point and stem nodes from a "
+                                    "full-resolution crop of each detection (None: off)")
     oracle_pixel_noise_px: float = spec(1.0, non_negative("px", 100.0), "oracle keypoint noise std")
     oracle_miss_rate: float = spec(0.0, fraction(), "oracle: probability a detectable shoot is missed")
     localization: LocalizeConfig = field(default_factory=LocalizeConfig)
@@ -263,7 +279,8 @@ class Episode:
         self.intr = Intrinsics.from_json(sc.intrinsics.to_json(cfg.scene.camera))
         self.camera = CameraModel.from_json(sc.intrinsics.to_json(cfg.scene.camera))
         detector = build_detector(self.detector_name, cfg.scene.seed, cfg.oracle_pixel_noise_px,
-                                  cfg.oracle_miss_rate, truth=frame_truth)  # the oracle's ground-truth stream
+                                  cfg.oracle_miss_rate, truth=frame_truth,  # the oracle's ground-truth stream
+                                  refiner=cfg.pick_refiner)
         self.rs_filter = None
         if cfg.localization.rule == "rs-temporal":
             from perception.rs_temporal import RsTemporalFilter

@@ -161,3 +161,13 @@ def test_the_detector_runs_the_second_stage_when_asked(tmp_path: Path) -> None:
         assert r.score == p.score
     with pytest.raises(LocalizeError, match="refiner"):
         make_detector("oracle", refiner=path)
+
+
+def test_the_episode_config_names_a_bad_refiner() -> None:
+    from harvest.episode import EpisodeConfig
+
+    assert EpisodeConfig().pick_refiner is None  # off by default
+    assert EpisodeConfig.from_dict({"pick_refiner": "r.pt"}).pick_refiner == "r.pt"
+    with pytest.raises(ConfigError) as err:
+        EpisodeConfig(pick_refiner=3)
+    assert err.value.field == "pick_refiner"
