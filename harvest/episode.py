@@ -238,6 +238,16 @@ class TimedRecorder:
         return timed
 
 
+def cut_miss_note(cut_error_mm: float, pick_error_mm: float, localization_tolerance_mm: float) -> str:
+    """The scorer's note on a missed cut: "cut missed (X mm)" when the fused pick point was within the
+    localization tolerance of the true one (what moved is the stem or the arm), else "cut missed, fused point
+    off (X mm; fused Y mm from the true pick point)": the cut went where localization put it (e.g. the depth
+    of a leaf in front of the pick point), so the loss is localization's, not control's."""
+    if np.isfinite(pick_error_mm) and pick_error_mm > localization_tolerance_mm:
+        return f"cut missed, fused point off ({cut_error_mm:.1f} mm; fused {pick_error_mm:.1f} mm from the true pick point)"
+    return f"cut missed ({cut_error_mm:.1f} mm)"
+
+
 def frame_truth(context: Mapping) -> list[dict]:
     """The oracle's ground-truth stream in an episode: the true shoots of the captured frame a context names,
     computed only when the oracle asks (ECS-Tea never does, so its frames cost no ground truth)."""
@@ -594,7 +604,7 @@ class Episode:
                                      * 1000)
             res.cut_success = res.cut_error_mm <= cfg.cut_tolerance_m * 1000
             if not res.cut_success:
-                res.note = f"cut missed ({res.cut_error_mm:.1f} mm)"
+                res.note = cut_miss_note(res.cut_error_mm, res.pick_error_mm, cfg.localization_tolerance_m * 1000)
         else:
             res.note = "not a shoot"
         self.recorder.cut(sc, res)

@@ -170,6 +170,20 @@ def test_outcome_names_the_reason_without_its_figures():
     assert outcome({**t, "cut": {"success": True, "attempted": True}}) == "harvested"
 
 
+def test_a_cut_missed_on_a_mislocalized_point_is_its_own_outcome():
+    """Issue 11: a cut that went 33 mm off because the fused pick point was 38 mm off (a leaf's depth) is a
+    localization loss; one whose fused point was within the localization tolerance stays 'cut missed'."""
+    from harvest.episode import cut_miss_note
+
+    t = {"cut": {"success": False, "attempted": True}}
+    assert cut_miss_note(33.26, 38.3, 10.0) == ("cut missed, fused point off (33.3 mm; fused 38.3 mm from the true "
+                                                "pick point)")
+    assert outcome({**t, "note": cut_miss_note(33.26, 38.3, 10.0)}) == "cut missed, fused point off"
+    assert outcome({**t, "note": cut_miss_note(10.9, 1.2, 10.0)}) == "cut missed"
+    assert outcome({**t, "note": cut_miss_note(10.9, 10.0, 10.0)}) == "cut missed"  # within: <= tolerance
+    assert outcome({**t, "note": cut_miss_note(12.0, float("nan"), 10.0)}) == "cut missed"
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["--seeds", "5-2"], "--seeds"),
     (["--seeds", "0", "--fusion", "bogus"], "--fusion"),
