@@ -41,6 +41,8 @@ CASES = [
     ("scene-seed-negative", lambda t: ["scene", "--seed", "-1"], "--seed"),
     # teasim episode: flags and config files
     ("episode-frames-1e9", lambda t: ["episode", "--frames", "1000000000"], "--frames"),
+    ("episode-threads-0", lambda t: ["episode", "--threads", "0"], "--threads"),
+    ("episode-trees-0", lambda t: ["episode", "--trees", "0"], "--trees"),
     ("episode-wind-inf-names-the-flag", lambda t: ["episode", "--wind-speed", "inf"], "--wind-speed"),
     ("episode-binary-toml", lambda t: ["episode", "--config", _binary(t)], "binary.toml"),
     ("episode-kp-length-1", lambda t: ["episode", "--config", _toml(t, "[arm]\nkp_nm_per_rad = [2000.0]\n")],

@@ -92,6 +92,4 @@ def test_trees_the_config_cannot_hold_are_refused_naming_the_flag(tmp_path, caps
     assert main(["episode", "--config", str(toml), "--trees", "3", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "--trees=3" in err and "row.seeds" in err
-    assert main(["episode", "--trees", "0", "--out", str(tmp_path / "o")]) == 2  # argparse: the declared range
-    assert "--trees" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()

@@ -17,6 +17,11 @@ from sim.wind import WindConfig
 
 EPISODE_OUTPUTS = ("report.json", "episode.rrd")
 MAX_FRAMES = 900
+# Torch's intra-op threads for ECS-Tea on the CPU. One: an episode never renders and infers at once, and on a
+# shared 2-core box two OpenMP threads wait on each other's preempted partner at every layer (a forward pass took
+# 2.26 s with two threads against 0.17 s with one at load 6.5; docs/simulator.md).
+DEFAULT_THREADS = 1
+MAX_THREADS = 256
 
 FLAGS_HELP = {
     "config": "scene TOML file (default: the built-in scene; assets/scenes/ci.toml is the small CI scene)",
@@ -47,6 +52,9 @@ FLAGS_HELP = {
     "out": "output folder for report.json and episode.rrd (default runs/episode)",
     "no_rrd": "do not write episode.rrd",
     "overwrite": "replace the report.json / episode.rrd of an earlier run in --out (only once the new run is complete)",
+    "threads": f"torch intra-op threads for the detector on the CPU (default {DEFAULT_THREADS}: faster on a shared "
+               "machine, where more threads wait on each other; another count changes the float reduction order, "
+               "so keypoints and the report can differ slightly: rerun with the same --threads)",
 }
 
 
@@ -81,6 +89,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/episode"), help=FLAGS_HELP["out"])
     p.add_argument("--no-rrd", action="store_true", help=FLAGS_HELP["no_rrd"])
     p.add_argument("--overwrite", action="store_true", help=FLAGS_HELP["overwrite"])
+    p.add_argument("--threads", type=int, default=DEFAULT_THREADS, metavar="N", help=FLAGS_HELP["threads"])
     p.set_defaults(func=run)
 
 
@@ -199,6 +208,7 @@ def run(args: argparse.Namespace) -> int:
     """Validate, simulate, write, summarise."""
     from tqdm import tqdm
 
+    from harvest.batch.worker import set_threads
     from harvest.cli import version
     from harvest.episode import run_episode
     from harvest.output import staged_output
@@ -206,6 +216,9 @@ def run(args: argparse.Namespace) -> int:
     from harvest.report import build_report, unstable_report, write_report
 
     cfg = build_episode_config(args)
+    if not 1 <= args.threads <= MAX_THREADS:
+        raise ConfigError("--threads", args.threads, f"must be an integer in [1, {MAX_THREADS}]")
+    set_threads(args.threads)
     out = Path(args.out)
     bar = tqdm(total=cfg.targets * cfg.scene.row.count, desc="episode", unit="target", disable=not sys.stderr.isatty())
 
