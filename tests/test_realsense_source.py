@@ -3,6 +3,7 @@ with the SDK's intrinsics and depth unit (no camera needed)."""
 
 from __future__ import annotations
 
+import sqlite3
 import time
 
 import numpy as np
@@ -54,6 +55,13 @@ def _record(path, frames, rs):
     del rec, sensors
 
 
+def _recorded(path) -> int:
+    """Depth images in an SDK recording, read from its SQLite tables (independent of the SDK)."""
+    with sqlite3.connect(path) as con:
+        return con.execute("SELECT COUNT(*) FROM messages m JOIN topics t ON m.topic_id = t.id "
+                           "WHERE t.name LIKE '%Depth%/image/data%'").fetchone()[0]
+
+
 def test_sdk_recording_plays_back_through_the_source(tmp_path):
     rs = pytest.importorskip("pyrealsense2")
     yy, xx = np.mgrid[0:H, 0:W]
@@ -62,8 +70,10 @@ def test_sdk_recording_plays_back_through_the_source(tmp_path):
               for k in range(4)]
     _record(tmp_path / "cam.db3", frames, rs)
     got = list(RealSenseSource(playback=tmp_path / "cam.db3", align=False))
-    # The SDK's recorder may drop a frame on a loaded machine; every frame that comes out is the one pushed.
-    assert len(got) >= len(frames) - 1 and len({f.meta["frame_number"] for f in got}) == len(got)
+    # Every frame the recorder wrote (counted in the bag itself) comes out, once, in order.
+    numbers = [f.meta["frame_number"] for f in got]
+    assert numbers == sorted(set(numbers)) and len(numbers) == _recorded(tmp_path / "cam.db3")
+    assert len(got) >= len(frames) - 1  # the SDK's recorder may drop a frame on a loaded machine
     for f in got:
         depth, rgb = frames[f.meta["frame_number"]]
         np.testing.assert_array_equal(f.rgb, rgb)
@@ -82,3 +92,20 @@ def test_a_missing_recording_is_named(tmp_path):
 
     with pytest.raises(ConfigError, match="nope.db3"):
         RealSenseSource(playback=tmp_path / "nope.db3")
+
+
+def test_a_long_recording_loses_no_frame_to_a_slow_consumer(tmp_path, monkeypatch):
+    """The SDK's pipeline started recordings in real time and dropped the first frames (2 of 4 measured); the
+    source plays them paused until both sensors listen, non-real-time, so a slow consumer gets every frame."""
+    rs = pytest.importorskip("pyrealsense2")
+    monkeypatch.setattr(time, "sleep", lambda s: None)  # record as fast as the SDK takes frames
+    frames = [(np.full((H, W), 400 + k, np.uint16), np.full((H, W, 3), k % 256, np.uint8)) for k in range(200)]
+    _record(tmp_path / "long.db3", frames, rs)
+    monkeypatch.undo()
+    got = []
+    for f in RealSenseSource(playback=tmp_path / "long.db3", align=False):
+        got.append((f.meta["frame_number"], int(f.depth[0, 0])))
+        time.sleep(0.01)
+    assert [k for k, _ in got] == sorted({k for k, _ in got}) and all(d == 400 + k for k, d in got)
+    assert len(got) == _recorded(tmp_path / "long.db3")
+    assert len(got) >= 190

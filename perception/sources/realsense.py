@@ -56,20 +56,34 @@ class RealSenseSource:
             cfg.enable_stream(rs.stream.depth, w, h, rs.format.z16, self.fps)
             cfg.enable_stream(rs.stream.color, w, h, rs.format.rgb8, self.fps)
         try:
+            if self.playback is not None:
+                # Non-real-time and paused before the pipeline starts (the resolved device is the one it plays):
+                # set after start, the first frames played in real time and were lost (2 of 4), and a sensor
+                # started before the other played alone (15 of 200 lost, 1 run in 15); non-real-time, the
+                # pipeline waits for a slow consumer instead of dropping frames.
+                played = cfg.resolve(rs.pipeline_wrapper(pipe)).get_device().as_playback()
+                played.set_real_time(False)
+                played.pause()
             profile = pipe.start(cfg)
+            if self.playback is not None:
+                profile.get_device().as_playback().resume()
         except RuntimeError as exc:
             raise RecordingError(f"RealSense: {exc}") from None
         try:
-            if self.playback is not None:
-                profile.get_device().as_playback().set_real_time(False)
             intr = intrinsics_from_rs(profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics())
             units = float(profile.get_device().first_depth_sensor().get_depth_scale())
             align = rs.align(rs.stream.color) if self.align else None
-            n = 0
+            played = profile.get_device().as_playback() if self.playback is not None else None
+            n = waited_ms = 0
             while self.max_frames is None or n < self.max_frames:
-                ok, fs = pipe.try_wait_for_frames(self.timeout_ms)
+                ok, fs = pipe.try_wait_for_frames(self.timeout_ms if played is None else 100)
                 if not ok:
-                    break  # the end of a recording (or a camera that stopped sending)
+                    waited_ms += self.timeout_ms if played is None else 100
+                    if played is None or waited_ms >= self.timeout_ms or \
+                            played.current_status() == rs.playback_status.stopped:
+                        break  # the end of a recording (or a camera that stopped sending)
+                    continue
+                waited_ms = 0
                 fs = align.process(fs) if align is not None else fs
                 color, depth = fs.get_color_frame(), fs.get_depth_frame()
                 if not color or not depth:
