@@ -27,7 +27,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from perception.checks import Checked, Number, OneOf, fraction, integer, non_negative, positive, spec
-from perception.errors import ConfigError
+from perception.errors import ConfigError, WeightsError
 from perception.fusion import median_of_valid
 from perception.keypoints import NUM_KEYPOINTS
 
@@ -181,15 +181,14 @@ def load_loftr(weights_path: str | Path | None) -> Any:
         raise TrackerError("loftr_weights", None, "LoFTR needs a local weights file: pass --loftr-weights FILE "
                            "(TrackerConfig.loftr_weights); teasim never downloads weights")
     path = Path(weights_path)
-    if not path.is_file():
-        raise TrackerError("loftr_weights", str(path), "no such file; pass a local LoFTR checkpoint")
-    import torch
     from kornia.feature import LoFTR
 
+    from perception.train.weights import load_file  # the one weights loader (weights_only=True)
+
     try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for a corrupt or non-tensor file
-        raise TrackerError("loftr_weights", str(path), f"cannot be loaded as weights: {exc}") from exc
+        checkpoint = load_file(path)
+    except WeightsError as exc:
+        raise TrackerError("loftr_weights", str(path), str(exc).removeprefix(f"{path}: ")) from None
     state = checkpoint.get("state_dict", checkpoint) if isinstance(checkpoint, Mapping) else None
     if not isinstance(state, Mapping):
         raise TrackerError("loftr_weights", str(path), "holds no state dict")

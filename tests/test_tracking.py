@@ -155,7 +155,7 @@ def test_loftr_without_weights_raises_tracker_error():
     img = textured()
     with pytest.raises(TrackerError, match="local weights file"):
         track([img, img], GRID, TrackerConfig(method="loftr"))
-    with pytest.raises(TrackerError, match="no such file"):
+    with pytest.raises(TrackerError, match="no such weights file"):
         load_loftr("/nonexistent/loftr.ckpt")
 
 
@@ -192,6 +192,9 @@ def test_load_loftr_accepts_bare_state_dict_and_matcher_prefix(tmp_path):
     torch.save({f"model.{k}": v for k, v in list(state.items())[:3]}, tmp_path / "wrong.ckpt")
     with pytest.raises(TrackerError, match="does not fit LoFTR"):
         load_loftr(tmp_path / "wrong.ckpt")
+    (tmp_path / "garbage.ckpt").write_bytes(b"\x00not a checkpoint" * 10)
+    with pytest.raises(TrackerError, match="garbage.ckpt.*not a torch weights file"):  # the one loader's reasons
+        load_loftr(tmp_path / "garbage.ckpt")
 
 
 @pytest.mark.parametrize("kwargs, field", [({"method": "sift"}, "method"), ({"epsilon_px": 0.0}, "epsilon_px"),
