@@ -8,11 +8,13 @@ taking the parsed namespace and returning an exit code.
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
 import pkgutil
 import signal
 import sys
 import threading
+from pathlib import Path
 
 import sim  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
 from harvest import commands
@@ -30,18 +32,34 @@ def version() -> str:
         return "0+unknown"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every subcommand registered."""
+def command_summaries() -> dict[str, str]:
+    """{command: one-line help} read from each command module's `add_parser(NAME, help=...)` without importing it
+    (the modules import their config classes, and through them torch and MuJoCo: seconds for `teasim --help`)."""
+    out = {}
+    for info in pkgutil.iter_modules(commands.__path__):
+        source = Path(commands.__path__[0], f"{info.name}.py").read_text(encoding="utf-8")
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", None) == "add_parser" and node.args \
+                    and isinstance(node.args[0], ast.Constant) and node.args[0].value == info.name:
+                help_kw = next((k.value for k in node.keywords if k.arg == "help"), None)
+                out[info.name] = help_kw.value if isinstance(help_kw, ast.Constant) else ""
+    return out
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The top-level parser. Every subcommand is registered in full, or with `command` given only that one and
+    the others listed by name and help (their flags are parsed only when they run)."""
     parser = argparse.ArgumentParser(
         prog="teasim",
         description="Simulation-in-the-loop testbed for robotic harvesting of arbor-type Pu-erh tea.",
     )
     parser.add_argument("--version", action="version", version=f"teasim {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
-        module = importlib.import_module(f"harvest.commands.{info.name}")
-        if hasattr(module, "register"):
-            module.register(sub)
+    for name, help_text in sorted(command_summaries().items()):
+        if command is None or name == command:
+            importlib.import_module(f"harvest.commands.{name}").register(sub)
+        else:
+            sub.add_parser(name, help=help_text)
     return parser
 
 
@@ -62,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(argv: list[str] | None) -> int:
-    parser = build_parser()
+    words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+    parser = build_parser(words[0] if words else "")
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, or a flag argparse refused (its message names the flag): the exit code
