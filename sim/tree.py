@@ -70,9 +70,10 @@ class RowConfig(Checked):
                                 "azimuth the row runs along (90: +y, across the arm's view of the first tree)")
     seeds: tuple[int, ...] = spec((), Seq(integer(0)), "one tree seed per tree, or none for tree.seed + k")
     # the arm's base rides a rail along the row (rows of more than one tree): a carriage on a slide joint
-    rail_kp_n_per_m: float = spec(20000.0, positive("N/m", 1e7), "position servo of the rail carriage: gain ...")
-    rail_kv_ns_per_m: float = spec(5000.0, positive("N s/m", 1e7), "... and damping (about 120 kg carriage, "
-                                                                 "pedestal and arm: overdamped)")
+    rail_kp_n_per_m: float = spec(1e6, positive("N/m", 1e8), "position servo of the rail carriage: gain (a stiff "
+                                                            "drive: the arm's reaction forces move it < 0.1 mm) ...")
+    rail_kv_ns_per_m: float = spec(25000.0, positive("N s/m", 1e7), "... and damping (with the 134 kg of carriage, "
+                                                                  "pedestal and arm: about critical)")
 
     def check(self) -> None:
         if self.seeds and len(self.seeds) != self.count:
