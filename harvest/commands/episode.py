@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 import time
@@ -204,11 +205,27 @@ def summary_table(report: dict) -> str:
     return "\n".join(lines)
 
 
+@contextlib.contextmanager
+def torch_threads(threads: int | None):
+    """Torch's intra-op thread count set to `threads` for the block and restored after it (None: untouched, and
+    torch not imported: the oracle never needs it)."""
+    if threads is None:
+        yield
+        return
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 def run(args: argparse.Namespace) -> int:
     """Validate, simulate, write, summarise."""
     from tqdm import tqdm
 
-    from harvest.batch.worker import set_threads
     from harvest.cli import version
     from harvest.episode import run_episode
     from harvest.output import staged_output
@@ -218,7 +235,6 @@ def run(args: argparse.Namespace) -> int:
     cfg = build_episode_config(args)
     if not 1 <= args.threads <= MAX_THREADS:
         raise ConfigError("--threads", args.threads, f"must be an integer in [1, {MAX_THREADS}]")
-    set_threads(args.threads)
     out = Path(args.out)
     bar = tqdm(total=cfg.targets * cfg.scene.row.count, desc="episode", unit="target", disable=not sys.stderr.isatty())
 
@@ -234,7 +250,8 @@ def run(args: argparse.Namespace) -> int:
         recorder = None if args.no_rrd else EpisodeRecorder(build / "episode.rrd",
                                                             recording_id=f"episode-{cfg.scene.seed}")
         try:
-            result = run_episode(cfg, recorder, progress)
+            with torch_threads(args.threads if cfg.detector == "ecs-tea" else None):
+                result = run_episode(cfg, recorder, progress)
         except SimulationError as exc:  # a report that says so (never a success), the partial .rrd, exit 2
             write_report(build / "report.json", unstable_report(cfg, exc, version()))
             unstable = exc
