@@ -99,3 +99,22 @@ def test_shipped_weights_beat_the_floor_on_fresh_renders(fresh_reports: dict) ->
 def test_shipped_ecs_tea_reaches_the_issue_target(fresh_reports: dict) -> None:
     assert fresh_reports["ecs-tea"]["mAP50(K)"] >= REQUIRED_MAP50_K, fresh_reports["ecs-tea"]["mAP50(K)"]
 
+
+
+def test_shipped_refiner_tightens_the_pick_point(fresh_test_set: Path) -> None:
+    """The shipped pick refiner (docs/model-card.md) on the fresh renders: the same matched shoots' pick points end
+    closer to the truth than the one-stage detector put them, and the boxes are untouched."""
+    from perception.refiner import DEFAULT_REFINER_WEIGHTS, PickRefiner
+    from perception.train.dataset import PoseDataset
+    from perception.train.validate import evaluate
+    from perception.train.weights import load_model
+
+    data = torch.load(DEFAULT_REFINER_WEIGHTS, map_location="cpu", weights_only=True)
+    assert data["name"] == "pick-refiner" and {"command", "seed", "data_recipe"} <= set(data["meta"])
+    assert all(v.dtype == torch.float16 for v in data["state_dict"].values() if v.is_floating_point())
+    model = load_model(ECS)[0]
+    dataset = PoseDataset(fresh_test_set, "test", imgsz=320, augment=None)
+    plain = evaluate(model, dataset)
+    refined = evaluate(model, dataset, refiner=PickRefiner.load())
+    assert refined["pick_n"] == plain["pick_n"] > 20 and refined["mAP50(B)"] == plain["mAP50(B)"]
+    assert refined["pick_px_median"] < 0.7 * plain["pick_px_median"], (refined["pick_px_median"], plain["pick_px_median"])
