@@ -2,7 +2,7 @@
 --compare, the previous paths against the new ones side by side in one run (alternating episodes).
 
     .venv/bin/python bench/bench_episode.py [--seed S] [--targets K] [--detector ecs-tea|oracle] [--rrd]
-    .venv/bin/python bench/bench_episode.py --compare [--seeds 0 1] [--rounds 1]
+    .venv/bin/python bench/bench_episode.py --compare [--seeds 0 1] [--rounds 1] [--new-threads 2]
 
 Prints the split as seconds and shares of the wall time, and the episode's headline metrics. --compare runs, per
 seed and round, the same episode (same harvest/ and perception/ code) on the previous paths and on the new ones:
@@ -11,7 +11,9 @@ seed and round, the same episode (same harvest/ and perception/ code) on the pre
             captures as three rasterisations with the ground truth of every frame computed at capture
             (bench_sim.py's previous paths), torch at its default thread count (this machine's cores);
   new       the defaults: drag at the gust field's rate, one geometry pass read back as depth and segmentation,
-            ground truth when read, and torch at `teasim episode --threads`' default (1).
+            ground truth when read, and torch at `teasim episode --threads`' default (1);
+  --new-threads N adds a third run per seed, the new paths with torch at N threads (what the sim-side paths alone
+            give, with N = the previous thread count).
 
 The previous physics are not step for step the new (the drag is held between gust samples), so the two episodes
 of a seed are not frame for frame the same work; both figures are wall seconds per episode and per simulated
@@ -85,11 +87,14 @@ def compare(args) -> None:
     default_threads = os.cpu_count() or 1
     from harvest.commands.episode import DEFAULT_THREADS
 
-    rows = {"previous": [], "new": []}
+    variants = [("previous", True, default_threads), ("new", False, DEFAULT_THREADS)]
+    if args.new_threads:
+        variants.append((f"new@{args.new_threads}", False, args.new_threads))
+    rows = {name: [] for name, _, _ in variants}
     for _ in range(args.rounds):
         for seed in args.seeds:
             cfg = EpisodeConfig(scene=SceneConfig().with_seed(seed), targets=args.targets, detector=args.detector)
-            for name, prev, threads in (("previous", True, default_threads), ("new", False, DEFAULT_THREADS)):
+            for name, prev, threads in variants:
                 result, wall = one(cfg, prev, threads)
                 rows[name].append((seed, wall, result))
                 s = result.split_s
@@ -104,10 +109,13 @@ def compare(args) -> None:
           f"(per simulated second {wall['previous'] / sim_s['previous']:.2f} vs {wall['new'] / sim_s['new']:.2f} s: "
           f"{(wall['previous'] / sim_s['previous']) / (wall['new'] / sim_s['new']):.2f}x)")
     for st in STAGES:
-        if split["previous"][st] + split["new"][st] >= 0.1:
-            print(f"  {st:<11} previous {split['previous'][st]:7.1f} s  new {split['new'][st]:7.1f} s")
-    per = [wp / wn for (_, wp, _), (_, wn, _) in zip(rows["previous"], rows["new"])]
-    print("  per episode: " + " / ".join(f"{x:.2f}x" for x in per))
+        if sum(split[k][st] for k in rows) >= 0.1:
+            print(f"  {st:<11} " + "  ".join(f"{k} {split[k][st]:7.1f} s" for k in rows))
+    for k in rows:
+        if k != "previous":
+            per = [wp / wn for (_, wp, _), (_, wn, _) in zip(rows["previous"], rows[k])]
+            print(f"  {k}: {wall['previous'] / wall[k]:.2f}x faster than previous in all; per episode "
+                  + " / ".join(f"{x:.2f}x" for x in per))
 
 
 def main() -> None:
@@ -119,6 +127,7 @@ def main() -> None:
     ap.add_argument("--compare", action="store_true", help="previous paths against the new, alternating")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="--compare: scene seeds")
     ap.add_argument("--rounds", type=int, default=1, help="--compare: passes over the seeds")
+    ap.add_argument("--new-threads", type=int, default=0, help="--compare: also the new paths at this many threads")
     args = ap.parse_args()
     if args.compare:
         compare(args)
