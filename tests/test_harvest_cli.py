@@ -1,10 +1,14 @@
 """`teasim episode` bad input fails before any simulation, with exit code 2 and a message naming the flag."""
 
+from pathlib import Path
+
 import pytest
 
 import sim  # noqa: F401
 import sim.scene
 from harvest.cli import build_parser, main
+
+REFINER = Path(__file__).resolve().parent.parent / "assets" / "weights" / "pick-refiner.pt"
 
 
 @pytest.fixture(autouse=True)
@@ -22,6 +26,8 @@ def no_simulation(monkeypatch):
     (["--threshold-m", "-0.01"], "--threshold-m"),
     (["--config", "/nonexistent/scene.toml"], "--config"),
     (["--targets", "0"], "--targets"),
+    (["--refiner", "/nonexistent/pick-refiner.pt"], "--refiner"),
+    (["--detector", "oracle", "--refiner", str(REFINER)], "--refiner"),
 ])
 def test_bad_input_exits_2_naming_the_flag(extra, flag, capsys, tmp_path):
     assert main(["episode", "--out", str(tmp_path)] + extra) == 2
