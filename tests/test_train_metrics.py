@@ -246,3 +246,25 @@ def test_median_interval_brackets_the_median_and_narrows_with_more_shoots() -> N
     assert lo_l < 5 * np.log(2) < hi_l
     assert median_ci(small) == median_ci(small)  # seeded
     assert all(np.isnan(median_ci(np.array([]))))
+
+
+def test_f1_optimal_confidence_is_the_best_f1_threshold_hand_built() -> None:
+    """Three shoots and five detections scored 0.9 hit, 0.8 hit, 0.6 false, 0.5 hit, 0.15 false. Keeping the
+    detections at or above each score gives F1 = 2PR/(P+R) of 0.5, 0.8, 0.667, 0.857 (P 3/4, R 1) and 0.75: the best
+    threshold is 0.5, and the reported conf_f1 lies nearer to it than to its neighbours 0.6 and 0.15."""
+    rng = np.random.default_rng(1)
+    shoots = [_shoot(rng, 10 + 80 * i, 20) for i in range(3)]
+    far = [_shoot(rng, 10 + 80 * i, 300)[0] for i in range(2)]
+    kp = [s[1][:, :2] for s in shoots]
+    dets = np.array([_det(shoots[0][0], 0.9, kp[0]), _det(shoots[1][0], 0.8, kp[1]), _det(far[0], 0.6, kp[0] + 280),
+                     _det(shoots[2][0], 0.5, kp[2]), _det(far[1], 0.15, kp[1] + 280)])
+    stats = PoseStats()
+    stats.add(dets, np.array([s[0] for s in shoots]), np.array([s[1] for s in shoots]))
+    m = stats.compute()
+    f1 = {t: 2 * p * r / (p + r) for t, p, r in ((0.9, 1, 1 / 3), (0.8, 1, 2 / 3), (0.6, 2 / 3, 2 / 3), (0.5, 3 / 4, 1),
+                                                 (0.15, 3 / 5, 1))}
+    best = max(f1, key=f1.get)
+    assert best == 0.5
+    for tag in ("B", "K"):
+        assert (0.5 + 0.15) / 2 < m[f"conf_f1({tag})"] < (0.5 + 0.6) / 2, m
+    assert PoseStats().compute()["conf_f1(K)"] is None

@@ -158,11 +158,13 @@ class PoseStats:
         self.tp_kpt.append(match_predictions(det[:, 5], gt_cls, oks))
 
     def compute(self) -> dict:
-        """P, R, mAP50, mAP50-95 for boxes (B) and keypoints (K), plus the label and detection counts."""
+        """P, R, mAP50, mAP50-95 for boxes (B) and keypoints (K), plus the label and detection counts and the
+        score of maximum (smoothed) F1 for each, `conf_f1(B)` / `conf_f1(K)`: the threshold at which P and R are
+        reported, and a calibrated score threshold for a consumer whose misses and false alarms cost alike."""
         target = np.concatenate(self.target_cls) if self.target_cls else np.zeros(0)
         out = {"labels": int(len(target)), "detections": int(sum(len(c) for c in self.conf))}
         if not self.conf or len(target) == 0:
-            return {**{k: 0.0 for k in METRIC_KEYS}, **out}
+            return {**{k: 0.0 for k in METRIC_KEYS}, **out, "conf_f1(B)": None, "conf_f1(K)": None}
         conf, cls = np.concatenate(self.conf), np.concatenate(self.pred_cls)
         for tag, tp in (("B", self.tp_box), ("K", self.tp_kpt)):
             res = ap_per_class(np.concatenate(tp), conf, cls, target)
@@ -170,7 +172,9 @@ class PoseStats:
             out[f"R({tag})"] = float(res.r.mean())
             out[f"mAP50({tag})"] = res.map50
             out[f"mAP50-95({tag})"] = res.map
-        return {**{k: out[k] for k in METRIC_KEYS}, "labels": out["labels"], "detections": out["detections"]}
+            out[f"conf_f1({tag})"] = res.conf
+        return {**{k: out[k] for k in METRIC_KEYS}, "labels": out["labels"], "detections": out["detections"],
+                "conf_f1(B)": out["conf_f1(B)"], "conf_f1(K)": out["conf_f1(K)"]}
 
 
 PICK_CONF = 0.25  # the detector's default score threshold (perception.ecs_tea_detector)

@@ -121,6 +121,9 @@ def format_metrics(report: dict) -> str:
     tail = (f"images {report.get('images')}  labels {report.get('labels')}  params {report.get('params'):,}  "
             f"GFLOPs@640 {report.get('GFLOPs@640')}  latency {report.get('latency_ms')} ms "
             f"({report.get('device')}, input {report.get('input_shape')})")
+    if report.get("conf_f1(K)") is not None:
+        tail += (f"\nscore of maximum F1 (a calibrated threshold): boxes {report['conf_f1(B)']:.3f}, "
+                 f"keypoints {report['conf_f1(K)']:.3f}")
     pick = ""
     if "pick_px_median" in report:
         pick = (f"\npick keypoint error on {report['pick_n']} matched shoots ({100 * report['pick_matched']:.0f} % of the "
