@@ -33,6 +33,7 @@ import dataclasses
 import enum
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -44,7 +45,6 @@ from harvest.timing import StageTimer
 from perception.checks import (
     Checked,
     Flag,
-    Maybe,
     Number,
     OneOf,
     Seq,
@@ -56,6 +56,7 @@ from perception.checks import (
     spec,
 )
 from perception.deproject import Intrinsics
+from perception.ecs_tea_detector import DEFAULT_REFINER_WEIGHTS
 from perception.errors import ConfigError
 from perception.metrics3d import keypoint_errors_mm
 from perception.pipeline import (
@@ -100,9 +101,11 @@ class EpisodeConfig(Checked):
 
     scene: SceneConfig = field(default_factory=SceneConfig)
     detector: str = spec("ecs-tea", Text(), "ecs-tea (the shipped weights) or oracle (ground truth + pixel noise)")
-    pick_refiner: str | None = spec(None, Maybe(Text()), "ECS-Tea's optional second stage: a pick-refiner weights file "
-                                    "(teasim refiner) that re-places the pick point and stem nodes from a "
-                                    "full-resolution crop of each detection (None: off)")
+    # on by default: 71.4 % against 44.7 % harvest at 3 m/s, seeds 600-619 (docs/harvest.md, "ECS-Tea with the pick refiner")
+    pick_refiner: str = spec(str(DEFAULT_REFINER_WEIGHTS), Text(allow_empty=True),
+                             "ECS-Tea's second stage: a pick-refiner weights file (teasim refiner) that re-places the "
+                             "pick point and stem nodes from a full-resolution crop of each detection (default: the "
+                             "shipped assets/weights/pick-refiner.pt; \"\": off; the oracle ignores it)")
     oracle_pixel_noise_px: float = spec(1.0, non_negative("px", 100.0), "oracle keypoint noise std")
     oracle_miss_rate: float = spec(0.0, fraction(), "oracle: probability a detectable shoot is missed")
     localization: LocalizeConfig = field(default_factory=LocalizeConfig)
@@ -123,7 +126,8 @@ class EpisodeConfig(Checked):
     cut_tolerance_m: float = spec(0.01, positive("m", 1.0), "a cut counts within this distance of the true pick point")
     localization_tolerance_m: float = spec(0.01, positive("m", 1.0), "a fused pick point counts within this distance")
     min_score: float = spec(0.3, fraction(), "survey candidates below this detector score are never targets")
-    # off by default: at the pre-cut view a true shoot's fused leaf3 node can be centimetres off in depth
+    # off by default: a true shoot's fused leaf3 node can be centimetres off in depth; with ECS-Tea and the refiner
+    # at 3 m/s (seeds 600-609) it refused 7 true shoots and harvested 64.4 % against 68.9 % without it
     shoot_check: bool = spec(False, Flag(), "a fused candidate whose 3-D size is not a tea shoot's is not cut")
     shoot_limits: ShootLimits = field(default_factory=ShootLimits)
     survey_points_m: tuple[tuple[float, float, float], ...] = spec(
@@ -151,9 +155,16 @@ class EpisodeConfig(Checked):
         """Plain nested dict (JSON friendly): the report's `config`, replayed by from_dict."""
         return dataclasses.asdict(self)
 
+    def check(self) -> None:
+        """An ECS-Tea episode's refiner file exists (named before any scene is built)."""
+        if self.detector == "ecs-tea" and self.pick_refiner and not Path(self.pick_refiner).is_file():
+            raise ConfigError("pick_refiner", self.pick_refiner, 'no such file ("" turns the pick refiner off)')
+
     @classmethod
     def from_dict(cls, data: dict) -> EpisodeConfig:
         """The inverse of to_dict (also after JSON); unknown keys are errors that name their dotted path."""
+        if isinstance(data, dict) and "pick_refiner" in data and data["pick_refiner"] is None:
+            data = {**data, "pick_refiner": ""}  # records from before the refiner was on stored 'off' as null
         return config_from_dict(cls, data)
 
 
@@ -271,6 +282,8 @@ class Episode:
         # (its pick keypoint is too coarse at 0.22 m); the oracle 92.3 / 90.8 %, faster from the pre-cut view
         self.observe_pose = cfg.observe if cfg.observe != "auto" else (
             "standoff" if self.detector_name == "ecs-tea" else "precut")
+        # the pick refiner is ECS-Tea's second stage: the oracle's keypoints are never refined
+        self.refiner = (cfg.pick_refiner or None) if self.detector_name == "ecs-tea" else None
         with self.timer.stage("physics"):
             if scene is None:
                 self.scene = Scene(cfg.scene)
@@ -290,7 +303,7 @@ class Episode:
         self.camera = CameraModel.from_json(sc.intrinsics.to_json(cfg.scene.camera))
         detector = build_detector(self.detector_name, cfg.scene.seed, cfg.oracle_pixel_noise_px,
                                   cfg.oracle_miss_rate, truth=frame_truth,  # the oracle's ground-truth stream
-                                  refiner=cfg.pick_refiner)
+                                  refiner=self.refiner)
         self.rs_filter = None
         if cfg.localization.rule == "rs-temporal":
             from perception.rs_temporal import RsTemporalFilter

@@ -16,6 +16,8 @@ import assets
 from perception.detector import Detection, Detector, DetectorError
 
 DEFAULT_WEIGHTS = assets.path("weights/ecs-tea.pt")  # installed with the package (wheel or editable)
+# its second stage (perception.refiner), found the same way; here so that naming it never imports torch
+DEFAULT_REFINER_WEIGHTS = assets.path("weights/pick-refiner.pt")
 
 
 class EcsTeaDetector(Detector):

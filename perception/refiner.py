@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-import assets
 from perception.checks import Checked, Number, OneOf, Seq, integer, positive, spec
+from perception.ecs_tea_detector import DEFAULT_REFINER_WEIGHTS
 from perception.errors import ConfigError, WeightsError
 from perception.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PICK_INDEX
 from perception.model.refiner import RefinerNet
@@ -31,7 +31,6 @@ from perception.train.weights import REFINER_NAME, load_state, read_refiner
 
 __all__ = ["DEFAULT_REFINER_WEIGHTS", "REFINER_NAME", "PickRefiner", "RefinerConfig", "crop_origin", "cut_crops"]
 
-DEFAULT_REFINER_WEIGHTS = assets.path("weights/pick-refiner.pt")
 STEM_KEYPOINTS = ("leaf2_node", "leaf3_node", "pick_point")
 CROP_PX = Number(32, 512, integer=True, multiple=8, unit="px")  # three stride-2 stages
 KEYPOINTS = Seq(OneOf(KEYPOINT_NAMES), min_length=1)

@@ -63,3 +63,15 @@ def test_episodes_default_to_the_shipped_ecs_tea_weights():
     assert ECS_TEA_WEIGHTS.is_file()
     assert resolve_detector(None) == "ecs-tea" and resolve_detector("oracle") == "oracle"
     assert isinstance(build_detector(resolve_detector(None), seed=0), EcsTeaDetector)
+
+
+def test_refiner_flag_defaults_to_the_shipped_refiner_and_none_turns_it_off():
+    from harvest.commands.episode import build_episode_config
+
+    def config(*flags):
+        return build_episode_config(build_parser().parse_args(["episode", *flags]))
+
+    assert Path(config().pick_refiner) == REFINER
+    assert config("--refiner", "none").pick_refiner == ""
+    assert config("--refiner", str(REFINER)).pick_refiner == str(REFINER)
+    assert config("--detector", "oracle", "--refiner", "none").pick_refiner == ""

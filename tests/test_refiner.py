@@ -163,11 +163,50 @@ def test_the_detector_runs_the_second_stage_when_asked(tmp_path: Path) -> None:
         make_detector("oracle", refiner=path)
 
 
-def test_the_episode_config_names_a_bad_refiner() -> None:
+def test_the_episode_config_names_a_bad_refiner(tmp_path: Path) -> None:
     from harvest.episode import EpisodeConfig
 
-    assert EpisodeConfig().pick_refiner is None  # off by default
-    assert EpisodeConfig.from_dict({"pick_refiner": "r.pt"}).pick_refiner == "r.pt"
-    with pytest.raises(ConfigError) as err:
-        EpisodeConfig(pick_refiner=3)
-    assert err.value.field == "pick_refiner"
+    weights = tmp_path / "r.pt"
+    weights.write_bytes(b"")
+    assert EpisodeConfig.from_dict({"pick_refiner": str(weights)}).pick_refiner == str(weights)
+    assert EpisodeConfig.from_dict({"pick_refiner": ""}).pick_refiner == ""  # off
+    assert EpisodeConfig.from_dict({"pick_refiner": None}).pick_refiner == ""  # off, as records before it was on
+    for bad in (3, None, str(tmp_path / "missing.pt")):
+        with pytest.raises(ConfigError) as err:
+            EpisodeConfig(pick_refiner=bad)
+        assert err.value.field == "pick_refiner" and err.value.value == bad
+    # the oracle never runs the refiner, so its file is not asked for
+    assert EpisodeConfig(detector="oracle", pick_refiner=str(tmp_path / "missing.pt")).detector == "oracle"
+
+
+def test_the_default_episode_refines_ecs_tea_with_the_shipped_refiner() -> None:
+    """The episode's default refiner is the shipped file, found like the shipped detector (the installed assets),
+    and it loads through the one weights loader as a refiner of the pick point."""
+    import assets
+    from harvest.episode import EpisodeConfig
+    from perception.ecs_tea_detector import DEFAULT_WEIGHTS
+
+    default = Path(EpisodeConfig().pick_refiner)
+    assert default == assets.path("weights/pick-refiner.pt") and default.parent == DEFAULT_WEIGHTS.parent
+    assert default.is_file()
+    refiner = PickRefiner.load(default)
+    assert "pick_point" in refiner.config.keypoints
+    assert EpisodeConfig().detector == "ecs-tea"
+
+
+def test_the_oracle_episode_never_refines() -> None:
+    """The default refiner is ECS-Tea's second stage only: an oracle episode's detector is the plain oracle, an
+    ECS-Tea one's runs the shipped refiner, and pick_refiner = "" turns it off."""
+    import sim  # noqa: F401  (MUJOCO_GL before mujoco)
+    from harvest.episode import Episode, EpisodeConfig
+    from perception.detector import OracleDetector
+    from sim.scene import Scene, SceneConfig
+
+    scene_cfg = SceneConfig.from_toml(Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml")
+    scene = Scene(scene_cfg)
+    oracle = Episode(EpisodeConfig(scene=scene_cfg, detector="oracle"), scene=scene)
+    assert oracle.refiner is None and isinstance(oracle.localizer.detector, OracleDetector)
+    ecs = Episode(EpisodeConfig(scene=scene_cfg), scene=scene)
+    assert isinstance(ecs.localizer.detector.predictor.refiner, PickRefiner)
+    off = Episode(EpisodeConfig(scene=scene_cfg, pick_refiner=""), scene=scene)
+    assert off.refiner is None and off.localizer.detector.predictor.refiner is None

@@ -22,6 +22,7 @@ MAX_FRAMES = 900
 # shared 2-core box two OpenMP threads wait on each other's preempted partner at every layer (a forward pass took
 # 2.26 s with two threads against 0.17 s with one at load 6.5; docs/simulator.md).
 DEFAULT_THREADS = 1
+REFINER_OFF = "none"  # --refiner none: the one-stage ECS-Tea (EpisodeConfig.pick_refiner = "")
 MAX_THREADS = 256
 
 FLAGS_HELP = {
@@ -30,8 +31,9 @@ FLAGS_HELP = {
     "wind_speed": "mean wind speed (default: the scene's)",
     "detector": "ecs-tea (the shipped assets/weights/ecs-tea.pt, docs/model-card.md; the default) or oracle "
                 "(ground truth + 1 px noise: perception out of the loop)",
-    "refiner": "ECS-Tea's optional second stage: pick-refiner weights (assets/weights/pick-refiner.pt, docs/model-card.md) "
-               "that re-place each detection's pick point and stem nodes from a full-resolution crop (default: off)",
+    "refiner": "ECS-Tea's second stage: pick-refiner weights that re-place each detection's pick point and stem "
+               "nodes from a full-resolution crop (default: the shipped assets/weights/pick-refiner.pt, "
+               "docs/model-card.md; 'none': off, the one-stage detector)",
     "frames": "N, frames captured per target at the camera rate (90 Hz by default) and fused (default 10)",
     "threshold_m": "T, the adaptive fusion threshold on the depth std in metres (default 0.01)",
     "fusion": "fusion rule (default kalman: every frame deprojected and fused in 3-D by a motion model; adaptive "
@@ -75,7 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wind-speed", **flag(WindConfig, "mean_speed_mps", FLAGS_HELP["wind_speed"], default=None))
     p.add_argument("--trees", **flag(RowConfig, "count", FLAGS_HELP["trees"], default=None))
     p.add_argument("--detector", default=None, help=FLAGS_HELP["detector"])
-    p.add_argument("--refiner", type=Path, default=None, metavar="FILE.pt", help=FLAGS_HELP["refiner"])
+    p.add_argument("--refiner", default=None, metavar="FILE.pt|none", help=FLAGS_HELP["refiner"])
     p.add_argument("--frames", type=int, default=10, metavar="N", help=FLAGS_HELP["frames"])
     p.add_argument("--threshold-m", type=float, default=0.01, metavar="T", help=FLAGS_HELP["threshold_m"])
     p.add_argument("--fusion", default="kalman", metavar="RULE",
@@ -124,10 +126,7 @@ def build_episode_config(args: argparse.Namespace):
             raise ConfigError(name, value, "must be a finite number > 0")
     if args.config is not None and not Path(args.config).is_file():
         raise ConfigError("--config", str(args.config), "no such file")
-    if args.refiner is not None and not Path(args.refiner).is_file():
-        raise ConfigError("--refiner", str(args.refiner), "no such file")
-    if args.refiner is not None and detector != "ecs-tea":
-        raise ConfigError("--refiner", str(args.refiner), f"refines the ECS-Tea detector's keypoints, not {detector!r}'s")
+    refiner = refiner_setting(args.refiner, detector)
     try:
         scene = build_config(args)
     except ConfigError as exc:
@@ -139,8 +138,21 @@ def build_episode_config(args: argparse.Namespace):
     return EpisodeConfig(scene=scene, detector=detector, localization=loc, targets=args.targets,
                          time_budget_s=args.time_budget_s, standoff_m=args.standoff_m,
                          cut_tolerance_m=args.tolerance_m, localization_tolerance_m=args.tolerance_m,
-                         approach=args.approach, observe=args.observe,
-                         pick_refiner=None if args.refiner is None else str(args.refiner))
+                         approach=args.approach, observe=args.observe, **refiner)
+
+
+def refiner_setting(value: str | None, detector: str) -> dict:
+    """EpisodeConfig keywords for --refiner: None -> the default (the shipped refiner), REFINER_OFF -> off (""), a
+    path -> that file; a missing file, or a file with another detector than ECS-Tea, is a ConfigError naming it."""
+    if value is None:
+        return {}
+    if value == REFINER_OFF:
+        return {"pick_refiner": ""}
+    if not Path(value).is_file():
+        raise ConfigError("--refiner", value, f"no such file (--refiner {REFINER_OFF} turns the refiner off)")
+    if detector != "ecs-tea":
+        raise ConfigError("--refiner", value, f"refines the ECS-Tea detector's keypoints, not {detector!r}'s")
+    return {"pick_refiner": value}
 
 
 def with_trees(scene, trees: int | None):
