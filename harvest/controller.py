@@ -16,6 +16,12 @@ removes: ctrl += joint_feedback_gain (q_des - q), a stiffness of (1 + gain) kp (
 
 Every physics step is checked for arm-tree contacts; a contact *event* is an (arm geom, tree geom)
 pair that touches now and did not one step earlier.
+
+A servoed approach can end on the cut sensor (`CutSensor`): after the path the cutter waits at its goal while
+the beams across the blade mouth are read at every physics step, and the blades close `latency_s +
+blade_close_s` after the first reading that sees the stem in the mouth (or `blade_close_s` after the wait
+runs out); `move_tracking` returns when they have closed, so the cut is scored where the stem is then. While it
+waits, a stem the outer beams see beside the blades, or any beam before them, moves the goal towards it.
 """
 
 from __future__ import annotations
@@ -58,6 +64,73 @@ class ControllerConfig(Checked):
                                                          "stations")
     base_settle_m: float = spec(0.001, positive("m", 0.1), "the base has arrived once this close to its station ...")
     base_settle_max_s: float = spec(1.0, non_negative("s"), "... and slower than 1 mm/s, or after this long")
+
+
+@dataclass(frozen=True)
+class CutSensor:
+    """The cut trigger of a servoed approach: the arm's beams across the blade mouth (sim.arm: rangefinders
+    along the approach from inside the mouth; per beam, `tip_range_m` is its distance to the blade tips' plane and
+    `across_m` its offset from the blade axis across the mouth). What a beam meets is all the sensor knows (a
+    leaf in front of it reads like a stem).
+
+    * Trigger: a beam within `trigger_m` of the blade axis meets a surface between window_m[0] and window_m[1]
+      from the tips (negative: inside the mouth): the stem is between the blades.
+    * Steering (while waiting for the trigger): the nearest surface any beam meets between steer_m[0] and
+      steer_m[1] from the tips says where the stem is (across: that beam's offset; along: its range); the
+      goal moves `steer_gain` of the way there per control tick, at most `steer_max_m` from where it was aimed.
+    * Neither counts an object that adjacent beams see across more than `stem_width_m` (a leaf face-on)."""
+
+    tip_range_m: tuple[float, ...]
+    across_m: tuple[float, ...]
+    window_m: tuple[float, float]
+    trigger_m: float
+    latency_s: float  # from the state the beams saw to the controller's close command
+    blade_close_s: float  # from the command to closed blades (the instant the cut is scored)
+    wait_s: float  # longest wait for the beams after the approach path; then the blades close anyway
+    steer_m: tuple[float, float] = (0.0, 0.0)
+    steer_gain: float = 0.0  # 0: no steering
+    steer_max_m: float = 0.0
+    stem_width_m: float = math.inf  # wider objects (adjacent beams meeting one surface) are not stems
+
+    def _relative(self, ranges_m: np.ndarray) -> np.ndarray:
+        """Each reading's distance from the blade tips along its beam, NaN where the beam met nothing or met an
+        object wider than a stem: a run of beams, adjacent across the mouth, whose readings lie in the steering
+        band (or the window) within 5 mm of their neighbours' and span more than stem_width_m (a leaf face-on)."""
+        r = np.asarray(ranges_m, float)
+        rel = np.where(r >= 0, r - np.asarray(self.tip_range_m, float), np.nan)
+        if math.isfinite(self.stem_width_m):
+            lo, hi = min(self.steer_m[0], self.window_m[0]), max(self.steer_m[1], self.window_m[1])
+            x = np.asarray(self.across_m, float)
+            order = np.argsort(x)
+            with np.errstate(invalid="ignore"):
+                near = (rel >= lo) & (rel <= hi)
+            run: list[int] = []
+            for i in [*order, -1]:  # -1 closes the last run
+                if i >= 0 and near[i] and (not run or abs(rel[i] - rel[run[-1]]) <= 0.005):
+                    run.append(i)
+                    continue
+                if run and x[run[-1]] - x[run[0]] > self.stem_width_m + 1e-6:  # (1 um: rounding)
+                    rel[run] = np.nan
+                run = [i] if i >= 0 and near[i] else []
+        return rel
+
+    def stem_in_mouth(self, ranges_m: np.ndarray) -> bool:
+        """True when an inner beam's reading (-1: it met nothing) lies inside the blade window."""
+        rel = self._relative(ranges_m)
+        inner = np.abs(np.asarray(self.across_m, float)) <= self.trigger_m
+        with np.errstate(invalid="ignore"):
+            return bool(np.any(inner & (rel >= self.window_m[0]) & (rel <= self.window_m[1])))
+
+    def steer(self, ranges_m: np.ndarray) -> tuple[float, float] | None:
+        """(across, along) in m from the blade tips' centre to where the goal should move to put the stem seen
+        nearest in the middle of the blade window, or None when no beam sees a surface in the steering band."""
+        rel = self._relative(ranges_m)
+        with np.errstate(invalid="ignore"):
+            ok = (rel >= self.steer_m[0]) & (rel <= self.steer_m[1])
+        if not ok.any():
+            return None
+        i = int(np.flatnonzero(ok)[np.argmin(np.asarray(ranges_m, float)[ok])])
+        return float(self.across_m[i]), float(rel[i] - 0.5 * (self.window_m[0] + self.window_m[1]))
 
 
 def _charged(kind: str):
@@ -122,6 +195,7 @@ class ArmController:
         # Simulated seconds per "phase:motion" (the cycle-time budget); the episode sets `phase` to its state.
         self.budget = StageTimer(clock=lambda: float(scene.data.time))
         self.phase = ""
+        self.last_cut_trigger: str | None = None  # how move_tracking's last cut closed: "beam", "timeout" or None
 
     # ------------------------------------------------------------------ state
     @property
@@ -149,8 +223,9 @@ class ArmController:
         return {(int(a), int(b)) for a, b in g[hit]}
 
     # ------------------------------------------------------------------ stepping
-    def step_physics(self, n: int) -> None:
-        """n physics steps holding the current command, counting new arm-tree contacts."""
+    def step_physics(self, n: int, until: Callable[[], bool] | None = None) -> bool:
+        """n physics steps holding the current command, counting new arm-tree contacts; with `until`, stop after
+        the first step at which it returns True (then True)."""
         sc = self.scene
         with self.timer.stage("physics"):
             for _ in range(n):
@@ -162,17 +237,27 @@ class ArmController:
                     where = self.budget._stack[-1][0] if self.budget._stack else self.phase
                     self.contact_log.extend((where, a, b) for a, b in sorted(new))
                 self._pairs = pairs
+                if until is not None and until():
+                    return True
+        return False
 
-    def tick(self, q_target: np.ndarray, qdot_target: np.ndarray | None = None) -> None:
-        """Send one joint target (with its velocity for feed-forward) and run one control period."""
+    def _command(self, q_target: np.ndarray, qdot_target: np.ndarray | None = None) -> None:
+        """Write the servo setpoints for a joint target (and its velocity, fed forward)."""
         self.q_cmd = np.asarray(q_target, float).copy()
         ctrl = self.q_cmd if qdot_target is None else self.q_cmd + self.kv_over_kp * qdot_target
         if self.config.joint_feedback_gain > 0:  # stiffer tracking from the encoders: lag decays (1 + gain)x faster
             ctrl = ctrl + self.config.joint_feedback_gain * (self.q_cmd - self.q)
         self.scene.data.ctrl[self.scene.arm_actuators] = np.clip(ctrl, self.ctrl_range[:, 0], self.ctrl_range[:, 1])
-        self.step_physics(self.steps_per_tick)
+
+    def tick(self, q_target: np.ndarray, qdot_target: np.ndarray | None = None,
+             until: Callable[[], bool] | None = None) -> bool:
+        """Send one joint target (with its velocity for feed-forward) and run one control period (with `until`:
+        cut short at the first physics step it returns True, then True)."""
+        self._command(q_target, qdot_target)
+        stopped = self.step_physics(self.steps_per_tick, until)
         if self.on_tick is not None:
             self.on_tick()
+        return stopped
 
     @_charged("hold")
     def hold(self, seconds: float) -> None:
@@ -226,32 +311,62 @@ class ArmController:
     @_charged("servo")
     def move_tracking(self, goal: Callable[[float | None], np.ndarray], axis: np.ndarray,
                       up: np.ndarray | None = None, speed_m_s: float | None = None, hold_max_s: float = 0.0,
-                      window_m: float = 0.0) -> float:
+                      window_m: float = 0.0, sensor: CutSensor | None = None) -> float:
         """The approach of `move_linear` to a moving goal: `goal(remaining_s)` is asked every tick with the
         time left on the path (None before the path is planned; it may capture frames, re-localize and
         predict the pick point at the cut) and the min-jerk path from the start is re-aimed at its answer; after the path's
         duration the cutter keeps following the goal until it is within `window_m` of the cutter (the
-        blade window) or `hold_max_s` passes. Returns the time taken."""
+        blade window) or `hold_max_s` passes. With a `sensor` it follows the goal for up to sensor.wait_s instead,
+        reading the beams at every physics step, and returns once the blades have closed: sensor.latency_s +
+        blade_close_s after the state in which they first saw the stem in the mouth, or blade_close_s after the
+        wait ran out (`last_cut_trigger` says which: "beam" or "timeout"; None without a sensor). Returns the time
+        taken."""
         cfg = self.config
+        sc = self.scene
         speed = speed_m_s or cfg.approach_speed_m_s
+        t0 = sc.time
+        self.last_cut_trigger = None
         with self.timer.stage("ik"):
             p0, _ = self.ik.site_pose(self.q_cmd, self.ik.cutter_site)
         target = np.asarray(goal(None), float)
         n = max(1, int(math.ceil(max(cfg.min_move_s, 1.875 * float(np.linalg.norm(target - p0)) / speed)
                                  * cfg.control_hz)))
-        n_hold = int(round(hold_max_s * cfg.control_hz))
+        n_hold = int(round((hold_max_s if sensor is None else sensor.wait_s) * cfg.control_hz))
+        seen = (lambda: sensor.stem_in_mouth(sc.beam_ranges_m())) if sensor is not None and sensor.tip_range_m else None
         q = self.q_cmd.copy()
+        stopped = False
+        shift = np.zeros(3)  # the sensor's steering of the goal (world frame)
         for k in range(1, n + n_hold + 1):
             if k > 1:
                 target = np.asarray(goal(max(0, n - k + 1) / cfg.control_hz), float)
-            if k > n and float(np.linalg.norm(self.cutter_pos() - target)) <= window_m:
+            if sensor is None and k > n and float(np.linalg.norm(self.cutter_pos() - target)) <= window_m:
                 return (k - 1) / cfg.control_hz
             q_prev = q
             with self.timer.stage("ik"):
-                q = self.ik.iterate(q, approach_point(p0, target, axis, min_jerk(min(k, n) / n)), axis, self.ik.cutter_site,
-                                    cfg.ik_iters_per_tick, up=up)
-            self.tick(q, (q - q_prev) * cfg.control_hz)
-        return (n + n_hold) / cfg.control_hz
+                q = self.ik.iterate(q, approach_point(p0, target + shift, axis, min_jerk(min(k, n) / n)), axis,
+                                    self.ik.cutter_site, cfg.ik_iters_per_tick, up=up)
+            if seen and k == n + 1:
+                sc.enable_beams(True)  # from the wait on: the readings after a step are those of its start
+            stopped = self.tick(q, (q - q_prev) * cfg.control_hz, until=seen if k > n else None)
+            if stopped:
+                break
+            to = sensor.steer(sc.beam_ranges_m()) if seen and k > n and sensor.steer_gain > 0 else None
+            if to is not None:  # move the goal towards the stem the beams see beside or before the blades
+                R = sc.data.site_xmat[sc.cutter_site].reshape(3, 3)
+                shift = shift + sensor.steer_gain * (to[0] * R[:, 0] + to[1] * R[:, 2])
+                norm = float(np.linalg.norm(shift))
+                if norm > sensor.steer_max_m:
+                    shift *= sensor.steer_max_m / norm
+        if sensor is None:
+            return (n + n_hold) / cfg.control_hz
+        sc.enable_beams(False)
+        dt = float(sc.model.opt.timestep)
+        # Beams: the state they saw began the last step; then the signal's latency and the blades' closing.
+        close_at = (sc.time - dt + sensor.latency_s if stopped else sc.time) + sensor.blade_close_s
+        self.last_cut_trigger = "beam" if stopped else "timeout"
+        self._command(self.q_cmd)  # hold where the cutter is while the blades close
+        self.step_physics(max(0, int(math.ceil((close_at - sc.time) / dt - 1e-9))))
+        return sc.time - t0
 
     @_charged("travel")
     def move_base(self, rail_m: float) -> float:

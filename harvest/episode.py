@@ -38,7 +38,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from harvest.controller import ArmController, ControllerConfig
+from harvest.controller import ArmController, ControllerConfig, CutSensor
 from harvest.detectors import build_detector, resolve_detector
 from harvest.survey import Candidate, ShootLimits, implausible_shoot, merge_candidates
 from harvest.timing import StageTimer
@@ -47,6 +47,7 @@ from perception.checks import (
     Flag,
     Number,
     OneOf,
+    Range,
     Seq,
     Text,
     fraction,
@@ -144,6 +145,36 @@ class EpisodeConfig(Checked):
                                                           "over the time left to the cut (0 = the window mean)")
     servo_window_m: float = spec(0.004, non_negative("m"), "servo: cut once the predicted pick point is this close ...")
     servo_hold_max_s: float = spec(0.2, non_negative("s"), "... or this long after the approach path ends")
+    # The sensed cut (docs/harvest.md "Sensed cut"): the camera is blind for the last 8 cm; the beams see the stem.
+    cut_sensor: bool = spec(True, Flag(), "servo: wait at the goal and close the blades when the arm's cut-sensor beams "
+                                          "(arm.cut_beam_*) see the stem in the mouth; an arm without beams cuts "
+                                          "as with false (servo_window_m, servo_hold_max_s)")
+    cut_sensor_window_m: tuple[float, float] = spec((-0.0045, 0.0015), Range(Number(-0.05, 0.05, unit="m")),
+                                                    "cut sensor: a beam meeting a surface this far (min, max) from the "
+                                                    "blade tips sees the stem in the mouth (negative: inside; the "
+                                                    "default puts a 3 mm stem's axis within 3 mm of the tips)")
+    cut_sensor_trigger_m: float = spec(0.0075, positive("m", 0.05), "cut sensor: beams this close to the blade axis "
+                                                                  "(across the mouth) trigger the cut; the outer ones "
+                                                                  "only steer")
+    cut_sensor_steer_m: tuple[float, float] = spec((-0.015, 0.02), Range(Number(-0.1, 0.1, unit="m")),
+                                                   "cut sensor: while it waits, the nearest surface a beam meets this "
+                                                   "far (min, max) from the blade tips is taken for the stem and the "
+                                                   "goal moves towards it ...")
+    cut_sensor_steer_gain: float = spec(0.3, fraction(), "... this share of the way per control tick (0 = no "
+                                                         "steering) ...")
+    cut_sensor_steer_max_m: float = spec(0.02, non_negative("m", 0.1), "... and at most this far from where the "
+                                                                       "servo aimed it")
+    cut_sensor_stem_width_m: float = spec(0.003, non_negative("m", 0.05), "cut sensor: adjacent beams that meet one "
+                                                                        "surface across more than this see a leaf, "
+                                                                        "not a stem (the beams are 3 mm apart: a "
+                                                                        "stem meets one or two)")
+    cut_sensor_latency_s: float = spec(0.002, non_negative("s", 1.0), "cut sensor: from the state the beams saw to the "
+                                                                      "close command (a photoelectric sensor's "
+                                                                      "response and the controller's)")
+    blade_close_s: float = spec(0.025, non_negative("s", 1.0), "cut sensor: from the close command to closed blades, "
+                                                               "where the cut is scored")
+    cut_sensor_wait_s: float = spec(0.4, non_negative("s", 5.0), "cut sensor: longest wait for the beams after the "
+                                                                 "approach path; then the blades close anyway")
     reacquire_gate_m: float = spec(0.025, positive("m"), "re-acquisition gate around the survey's pick point in "
                                                          "still air ...")
     reacquire_gate_per_wind2_m: float = spec(0.0025, non_negative("m"), "... plus this times the squared wind speed "
@@ -185,6 +216,7 @@ class TargetResult:
     cut_attempted: bool = False
     cut_error_mm: float = float("nan")
     cut_success: bool = False
+    cut_trigger: str | None = None  # the sensed cut: "beam" (the beams closed the blades), "timeout"; None without
     cycle_time_s: float = float("nan")
     contacts: int = 0
     rejected: bool = False  # the 3-D check refused it: no attempt spent (not a target unless it was a shoot)
@@ -298,6 +330,13 @@ class Episode:
             self.ik = ArmIK(cfg.scene.arm, sc.intrinsics.fovy_deg, cfg.ik)
         sc.set_arm_q(self.ik.nominal_q)
         self.controller = ArmController(sc, self.ik, cfg.controller, self.timer, on_tick=self._on_tick)
+        # The servo's cut trigger: the arm's beams (none on an arm without beam sites: the servo times the cut as
+        # without the sensor).
+        self.cut_sensor = CutSensor(sc.arm_desc.beam_tip_range_m, sc.arm_desc.beam_across_m, cfg.cut_sensor_window_m,
+                                    cfg.cut_sensor_trigger_m, cfg.cut_sensor_latency_s, cfg.blade_close_s,
+                                    cfg.cut_sensor_wait_s, cfg.cut_sensor_steer_m, cfg.cut_sensor_steer_gain,
+                                    cfg.cut_sensor_steer_max_m, cfg.cut_sensor_stem_width_m) if (
+            cfg.cut_sensor and cfg.approach == "servo" and sc.arm_desc.beam_sites) else None
         self.controller.reset_command()
         self.intr = Intrinsics.from_json(sc.intrinsics.to_json(cfg.scene.camera))
         self.camera = CameraModel.from_json(sc.intrinsics.to_json(cfg.scene.camera))
@@ -602,8 +641,10 @@ class Episode:
         self._set_state(State.APPROACH)
         if servo:
             self.controller.move_tracking(self._servo_goal(loc, frames, pick), plan["axis"], up=plan["up"],
-                                          hold_max_s=cfg.servo_hold_max_s, window_m=cfg.servo_window_m)
+                                          hold_max_s=cfg.servo_hold_max_s, window_m=cfg.servo_window_m,
+                                          sensor=self.cut_sensor)
             pick = self._servo_pick
+            res.cut_trigger = self.controller.last_cut_trigger
         else:
             self.controller.move_linear(pick, plan["axis"], up=plan["up"])
             self.controller.settle(at_m=pick)

@@ -31,6 +31,12 @@ ARM_CONAFFINITY = 1
 CUTTER_SITE = "cutter"
 CAMERA_SITE = "wrist_cam"
 CAMERA_NAME = "wrist_d435i"
+CUT_BEAM_PREFIX = "cut_beam"  # the cut sensor's beam sites (and their rangefinders): cut_beam0, cut_beam1, ...
+# The built-in cutter's beams: across the mouth (tool x) every 3 mm, the 3 mm stem's diameter, so that a stem
+# anywhere within 13.5 mm of the blade axis crosses at least one; each looks along tool +z from 3 cm inside the
+# mouth. The inner ones trigger the cut, the outer ones steer the cutter towards a stem beside it (harvest.controller).
+CUT_BEAM_X_M = (-0.012, -0.009, -0.006, -0.003, 0.0, 0.003, 0.006, 0.009, 0.012)
+CUT_BEAM_DEPTH_M = 0.03
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,15 @@ class ArmConfig(Checked):
                                                  "the stem along its y)")
     camera_site: str = spec(CAMERA_SITE, Text(), "MJCF arm: site at the wrist camera, oriented like a MuJoCo camera "
                                                  "(looking along -z, image up +y)")
+    cut_beam_x_m: tuple[float, ...] = spec(CUT_BEAM_X_M, Seq(Number(-0.05, 0.05, unit="m")),
+                                           "built-in cutter: the cut sensor's beams, at these offsets across the blade "
+                                           "mouth (tool x), each looking along tool +z towards the blade tips; () = no "
+                                           "cut sensor")
+    cut_beam_depth_m: float = spec(CUT_BEAM_DEPTH_M, positive("m", 0.1),
+                                   "built-in cutter: the beams start this far behind the blade tips, inside the mouth")
+    cut_beam_prefix: str = spec(CUT_BEAM_PREFIX, Text(), "MJCF arm: its sites whose names start with this are the cut "
+                                                         "sensor's beams (a rangefinder along each site's +z, "
+                                                         "towards the blade tips); an arm without them has no sensor")
     ready_q_rad: tuple[float, ...] | None = spec(None, Maybe(Seq(Number(-2 * math.pi, 2 * math.pi, unit="rad"),
                                                                  min_length=1)),
                                                  "IK seed posture, one angle per joint (none: the UR5e's, or the "
@@ -97,6 +112,12 @@ class ArmDescription:
     chain_bodies: tuple[str, ...]  # base to tool, for drawing
     ready_q_rad: tuple[float, ...]
     survey_q_rad: tuple[float, ...]
+    # The cut sensor (docs/harvest.md "Sensed cut"): the beam sites in sensor order (each carries a rangefinder
+    # along its +z) and, per beam, the distance along it from its origin to the blade tips (the cutter site's
+    # plane); () when the arm has none.
+    beam_sites: tuple[str, ...] = ()
+    beam_tip_range_m: tuple[float, ...] = ()
+    beam_across_m: tuple[float, ...] = ()  # each beam's offset from the blade axis across the mouth (cutter site x)
 
     @property
     def dof(self) -> int:
@@ -131,8 +152,61 @@ def describe_arm(cfg: ArmConfig, arm_model: mujoco.MjModel | None = None) -> Arm
     ready = cfg.ready_q_rad if cfg.ready_q_rad is not None else (UR5E_READY_Q if cfg.mjcf_path is None else survey)
     if len(ready) != len(joints):
         raise ConfigError("arm.ready_q_rad", cfg.ready_q_rad, f"must hold one angle per arm joint ({len(joints)})")
+    beams, tip_range, across = _describe_beams(m, cfg, cutter)
     return ArmDescription(joints, rng, cutter, camera, CAMERA_NAME, geoms,
-                          tuple(n for n in reversed(chain) if n), tuple(float(x) for x in ready), survey)
+                          tuple(n for n in reversed(chain) if n), tuple(float(x) for x in ready), survey,
+                          beams, tip_range, across)
+
+
+def beam_site_names(spec_or_model, cfg: ArmConfig) -> list[str]:
+    """The cut sensor's beam sites of the arm of `cfg` in a spec or model (scene names, in site order)."""
+    prefix = (MJCF_PREFIX if cfg.mjcf_path is not None else "") + cfg.cut_beam_prefix
+    if isinstance(spec_or_model, mujoco.MjModel):
+        names = [mujoco.mj_id2name(spec_or_model, mujoco.mjtObj.mjOBJ_SITE, i) for i in range(spec_or_model.nsite)]
+    else:
+        names = [s.name for s in spec_or_model.sites]
+    return [n for n in names if n and n.startswith(prefix)]
+
+
+def _describe_beams(m: mujoco.MjModel, cfg: ArmConfig, cutter: str) -> tuple[tuple[str, ...], ...]:
+    """(beam sites, distance along each from its origin to the blade tips' plane, its offset from the blade axis
+    across the mouth), at the arm's survey pose; a beam that does not look towards the tips, passes more than 2 cm
+    beside them or meets the arm's own geoms is a ConfigError."""
+    names = beam_site_names(m, cfg)
+    if not names:
+        return (), (), ()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    c = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, cutter)
+    tip, across_axis = d.site_xpos[c], d.site_xmat[c].reshape(3, 3)[:, 0]
+    ranges, across = [], []
+    for n in names:
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)
+        ray = d.site_xmat[i].reshape(3, 3)[:, 2]
+        off = tip - d.site_xpos[i]
+        along = float(off @ ray)
+        if along <= 0 or np.linalg.norm(off - along * ray) > 0.02:
+            raise ConfigError("arm.cut_beam_prefix", n, "must be a site whose +z looks towards the blade tips (the "
+                              f"cutter site) and passes within 2 cm of them ({along * 1000:.1f} mm along, "
+                              f"{np.linalg.norm(off - along * ray) * 1000:.1f} mm beside)")
+        # The ray leaves out its own body's geoms only: another arm geom across it would break it for good.
+        hit = np.array([-1], dtype=np.int32)
+        dist = mujoco.mj_ray(m, d, d.site_xpos[i], ray, None, 0, int(m.site_bodyid[i]), hit)
+        if 0 <= dist <= along + 0.02:
+            raise ConfigError("arm.cut_beam_prefix", n, "must be on the body that carries the blades: its ray meets the "
+                              f"arm's own geom {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(hit[0]))!r} "
+                              f"{dist * 1000:.1f} mm out")
+        ranges.append(along)
+        across.append(float((d.site_xpos[i] - tip) @ across_axis))
+    return tuple(names), tuple(ranges), tuple(across)
+
+
+def add_beam_sensors(spec: mujoco.MjSpec, cfg: ArmConfig) -> None:
+    """A rangefinder (distance only) on every beam site of the arm: -1 when its ray meets nothing. MuJoCo leaves
+    out the geoms of the site's own body (the blades and the cutter on the flange) and invisible geoms."""
+    for name in beam_site_names(spec, cfg):
+        spec.add_sensor(name=name, type=mujoco.mjtSensor.mjSENS_RANGEFINDER, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                        objname=name, intprm=[1 << int(mujoco.mjtRayDataField.mjRAYDATA_DIST), 0, 0])
 
 
 def _descends(m: mujoco.MjModel, body: int, ancestor: int) -> bool:
@@ -217,6 +291,10 @@ def add_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float, parent: mujoco
                         size=[0.004, 0.0015, (L - 0.04) / 2], pos=[side * 0.006, 0, 0.04 + (L - 0.04) / 2],
                         rgba=[0.75, 0.75, 0.78, 1], contype=ARM_CONTYPE, conaffinity=ARM_CONAFFINITY, mass=0.03)
     flange.add_site(name=CUTTER_SITE, pos=[0, 0, L], size=[0.003, 0, 0], group=4)
+    # The cut sensor: beams from inside the mouth along tool +z (the approach) through the blade tips' plane.
+    for k, x in enumerate(cfg.cut_beam_x_m):
+        flange.add_site(name=f"{cfg.cut_beam_prefix}{k}", pos=[float(x), 0, L - cfg.cut_beam_depth_m],
+                        size=[0.0005, 0, 0], group=4)
     # D435i-like camera (90 x 25 x 25 mm, 72 g) looking along tool +z; MuJoCo cameras look along -z.
     cx, cy, cz = cfg.camera_offset_m
     flange.add_geom(name="d435i_case", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.045, 0.0125, 0.0125],
@@ -235,6 +313,7 @@ def add_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float, parent: mujoco
                           ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE,
                           forcerange=[-MAX_TORQUE_NM[k], MAX_TORQUE_NM[k]],
                           forcelimited=mujoco.mjtLimited.mjLIMITED_TRUE)
+    add_beam_sensors(spec, cfg)
 
 
 def load_mjcf_arm(path: str | Path, field: str = "arm.mjcf_path") -> tuple[mujoco.MjSpec, list[str]]:
@@ -285,6 +364,7 @@ def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float,
                           gaintype=mujoco.mjtGain.mjGAIN_FIXED, biastype=mujoco.mjtBias.mjBIAS_AFFINE,
                           gainprm=[kp] + [0] * 9, biasprm=[0, -kp, -kv] + [0] * 7, ctrlrange=[lo, hi],
                           ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE)
+    add_beam_sensors(spec, cfg)
 
 
 def build_arm_model(cfg: ArmConfig, fovy_deg: float = 43.0) -> mujoco.MjModel:

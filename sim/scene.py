@@ -340,6 +340,10 @@ class Scene:
         self.tree_geom_mask[self.tree_geom_ids] = True
         self.drag_shoot = np.array([self.geom_shoot[name2id(mujoco.mjtObj.mjOBJ_GEOM, e.geom)] for e in drag])
         self.cutter_site = name2id(mujoco.mjtObj.mjOBJ_SITE, self.arm_desc.cutter_site)
+        # The cut sensor's rangefinders (sensor i on beam site i); the scene reads no other sensor.
+        self.beam_adr = np.array([m.sensor_adr[name2id(mujoco.mjtObj.mjOBJ_SENSOR, b)] for b in self.arm_desc.beam_sites],
+                                 dtype=int)
+        self.beam_tip_range_m = np.array(self.arm_desc.beam_tip_range_m, float)
         self.pedestal_body = name2id(mujoco.mjtObj.mjOBJ_BODY, "pedestal")
         rail = name2id(mujoco.mjtObj.mjOBJ_JOINT, RAIL_JOINT)
         self.rail_qadr = int(m.jnt_qposadr[rail]) if rail >= 0 else None
@@ -348,7 +352,8 @@ class Scene:
         self.removed = np.zeros(len(self.shoot_ids), dtype=bool)
         self.drag_active = np.ones(len(drag), dtype=bool)
         # As built: what remove_shoot changes and reset restores.
-        self._geom_built = (m.geom_group.copy(), m.geom_contype.copy(), m.geom_conaffinity.copy())
+        self._geom_built = (m.geom_group.copy(), m.geom_contype.copy(), m.geom_conaffinity.copy(),
+                            m.geom_rgba.copy(), m.geom_matid.copy())
 
     # ---------------------------------------------------------------- state
     def reset(self, seed: int | None = None) -> None:
@@ -357,7 +362,8 @@ class Scene:
         cfg = self.config
         self.episode_seed = int(integer(0).check("seed", cfg.seed if seed is None else seed))
         m = self.model
-        m.geom_group[:], m.geom_contype[:], m.geom_conaffinity[:] = self._geom_built
+        m.geom_group[:], m.geom_contype[:], m.geom_conaffinity[:], m.geom_rgba[:], m.geom_matid[:] = self._geom_built
+        self.enable_beams(False)
         self.removed[:] = False
         self.drag_active[:] = True
         mujoco.mj_resetData(self.model, self.data)
@@ -367,6 +373,18 @@ class Scene:
         self.noise = D435DepthNoise(cfg.camera, self.intrinsics,
                                     np.random.default_rng(np.random.SeedSequence([self.episode_seed, 0xD435])))
         mujoco.mj_forward(self.model, self.data)
+
+    def enable_beams(self, on: bool = True) -> None:
+        """Compute the cut sensor's rangefinders at every physics step from now on (on) or not (off, the default:
+        the rays cost time and nothing else reads them). The readings after a step are those of its start."""
+        flag = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        opt = self.model.opt
+        opt.disableflags = (opt.disableflags & ~flag) if on else (opt.disableflags | flag)
+
+    def beam_ranges_m(self) -> np.ndarray:
+        """The cut sensor's readings (one per beam of arm_desc.beam_sites): distance along the beam to the nearest
+        surface, -1 where it meets nothing; as of the last physics step with the beams enabled."""
+        return self.data.sensordata[self.beam_adr].copy()
 
     def set_arm_q(self, q: np.ndarray) -> None:
         """Place the arm kinematically at q (and hold it there with the servos)."""
@@ -587,6 +605,9 @@ class Scene:
         m.geom_group[geoms] = 5  # group 5 is never rendered
         m.geom_contype[geoms] = 0
         m.geom_conaffinity[geoms] = 0
+        # Rays (the cut sensor's rangefinders) ignore geom groups but skip geoms with no material and alpha 0.
+        m.geom_matid[geoms] = -1
+        m.geom_rgba[geoms, 3] = 0.0
         self.removed[index] = True
         self.drag_active[self.drag_shoot == index] = False
         self.data.xfrc_applied[self.drag_body[self.drag_shoot == index]] = 0.0  # no held drag on what is gone
