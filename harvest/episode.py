@@ -126,7 +126,8 @@ class EpisodeConfig(Checked):
                                                           "next transfer then starts outside the canopy)")
     cut_tolerance_m: float = spec(0.01, positive("m", 1.0), "a cut counts within this distance of the true pick point")
     localization_tolerance_m: float = spec(0.01, positive("m", 1.0), "a fused pick point counts within this distance")
-    min_score: float = spec(0.3, fraction(), "survey candidates below this detector score are never targets")
+    min_score: float = spec(0.3, fraction(), "survey candidates below this detector score are never targets "
+                                           "(on ECS-Tea's flat F1 optimum at survey range: docs/model-card.md)")
     # off by default: a true shoot's fused leaf3 node can be centimetres off in depth; with ECS-Tea and the refiner
     # at 3 m/s (seeds 600-609) it refused 7 true shoots and harvested 64.4 % against 68.9 % without it
     shoot_check: bool = spec(False, Flag(), "a fused candidate whose 3-D size is not a tea shoot's is not cut")
