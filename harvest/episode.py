@@ -140,8 +140,11 @@ class EpisodeConfig(Checked):
     obstacle_exclusion_m: float = spec(0.03, non_negative("m", 1.0), "... except those this close to the pick point "
                                                                      "(the blades must reach it)")
     leaf_obstacles: bool = spec(False, Flag(), "leaves (capsules along their longest side) join the IK's obstacles")
-    approach: str = spec("open-loop", OneOf(APPROACHES),
-                         "open-loop, or servo: camera in the loop through the approach, sway-predicted cut")
+    # servo by default: with the cut sensor it harvests as open-loop at 3 m/s and more at 5 m/s (oracle, seeds 700-709:
+    # 95.7 % both; 88.6 % against 67.1 %) and more with ECS-Tea at 3 m/s (seeds 600-619: 74.3 % against 71.4 %)
+    approach: str = spec("servo", OneOf(APPROACHES),
+                         "servo: camera in the loop through the approach, sway-predicted goal, the cut sensor's "
+                         "beams close the blades; or open-loop: approach the point fused at the observation, cut")
     servo_revert_s: float = spec(0.05, non_negative("s"), "servo: time constant of the mean-reverting sway prediction "
                                                           "over the time left to the cut (0 = the window mean)")
     servo_window_m: float = spec(0.004, non_negative("m"), "servo: cut once the predicted pick point is this close ...")

@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"depth fusion rules (default the episode's, kalman; one of {' '.join(RULES)})")
     p.add_argument("--approach", nargs="+", default=None, metavar="MODE",
                    help="cut approaches: open-loop (move to the fused point, cut) and/or servo (wrist camera in "
-                        "the loop, cut in the blade window); default the episode's (open-loop)")
+                        "the loop, cut in the blade window); default the episode's (servo)")
     p.add_argument("--targets", type=int, default=None, metavar="K",
                    help="shoots attempted per episode (default 10, or the config file's)")
     p.add_argument("--config", type=Path, default=None,

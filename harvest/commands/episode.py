@@ -51,9 +51,10 @@ FLAGS_HELP = {
                "harvest at 3 m/s, seeds 200-209), precut for the oracle (shorter cycle)",
     "tolerance_m": "cut and localization tolerance: cutter (or fused pick point) within this many metres of "
                    "the true pick point (default 0.01)",
-    "approach": "open-loop: approach the point fused at the observation and cut; servo: keep the wrist camera in "
-                "the loop while the pick point is beyond its minimum range, re-aim at the pick point predicted at "
-                "the cut and cut when it is in the blade window",
+    "approach": "servo (default): keep the wrist camera in the loop while the pick point is beyond its minimum "
+                "range, re-aim at the pick point predicted at the cut, wait there and close the blades when the "
+                "cut sensor's beams see the stem in the mouth; open-loop: approach the point fused at the "
+                "observation and cut",
     "out": "output folder for report.json and episode.rrd (default runs/episode)",
     "no_rrd": "do not write episode.rrd",
     "overwrite": "replace the report.json / episode.rrd of an earlier run in --out (only once the new run is complete)",
