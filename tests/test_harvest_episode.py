@@ -113,12 +113,15 @@ def test_default_detector_episode_runs_on_the_shipped_weights(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 11: since the joint feedback (ControllerConfig.joint_feedback_gain) took the arm's "
-                          "3-7 mm lag out of the cut, the open-loop cut harvests 3 of 4 on this seed like the servo "
-                          "(misses 10.7 and 11.0 mm); over seeds the two are level (docs/harvest.md)", strict=False)
+@pytest.mark.xfail(reason="issue 11: on this seed the servo with the cut sensor harvests 3 of 4 like the open-loop "
+                          "cut (its miss: shoot 1, cut 14.8 mm off after a beam trigger; the open-loop miss: shoot 5, "
+                          "10.7 mm), a tie; over the development seeds 300-319 at 5 m/s the sensed cut harvests "
+                          "79.6 % against the open-loop cut's 64.4 %, and 88.6 % against 67.1 % on the fresh seeds "
+                          "700-709 (docs/harvest.md 'Sensed cut')", strict=False)
 def test_servo_cut_harvests_more_than_the_open_loop_cut_at_5_mps(tmp_path):
     """Issue 11: the same CI scene and seed in 5 m/s gusts; the servo observes from the pre-cut pose and keeps
-    the wrist camera in the loop, so the pick point moves less between the last fused frame and the cut."""
+    the wrist camera in the loop, then waits at the predicted pick point and closes the blades when the cut
+    sensor's beams see the stem in the mouth (the camera is blind for the last 8 cm)."""
     base = ["episode", "--config", str(CI), "--seed", "0", "--wind-speed", "5", "--detector", "oracle",
             "--targets", "4", "--no-rrd"]
     harvested = {}
