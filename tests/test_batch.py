@@ -45,7 +45,9 @@ def test_wilson_interval_refuses_impossible_counts():
 
 def _grid(**kw) -> BatchGrid:
     scene = SceneConfig.from_toml("assets/scenes/ci.toml")
-    base = EpisodeConfig(scene=scene, detector="oracle", targets=1,
+    # The open-loop cut: these tests check the batch machinery, not the cut, and it is the cheaper episode (the servo
+    # also captures frames through the approach); grids that sweep the approach set it per cell.
+    base = EpisodeConfig(scene=scene, detector="oracle", targets=1, approach="open-loop",
                          localization=dataclasses.replace(LocalizationConfig(), frames=4))
     return BatchGrid(base=base, **kw)
 
@@ -242,7 +244,7 @@ def test_a_cell_in_flight_at_two_worker_deaths_is_recorded_the_rest_run_again():
 def test_a_batch_folder_holds_one_grids_tables_another_needs_overwrite(tmp_path, capsys):
     out = tmp_path / "b"
     common = ["batch", "--detector", "oracle", "--config", "assets/scenes/ci.toml", "--targets", "1",
-              "--workers", "1", "--threads-per-worker", "1", "--out", str(out)]
+              "--approach", "open-loop", "--workers", "1", "--threads-per-worker", "1", "--out", str(out)]
     assert main([*common, "--seeds", "0"]) == 0
     tables = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     assert set(tables) == {"episodes.csv", "targets.csv", "summary.md", "summary.json", "harvest_vs_wind.png",
