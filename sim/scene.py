@@ -343,7 +343,6 @@ class Scene:
         # The cut sensor's rangefinders (sensor i on beam site i); the scene reads no other sensor.
         self.beam_adr = np.array([m.sensor_adr[name2id(mujoco.mjtObj.mjOBJ_SENSOR, b)] for b in self.arm_desc.beam_sites],
                                  dtype=int)
-        self.beam_tip_range_m = np.array(self.arm_desc.beam_tip_range_m, float)
         self.pedestal_body = name2id(mujoco.mjtObj.mjOBJ_BODY, "pedestal")
         rail = name2id(mujoco.mjtObj.mjOBJ_JOINT, RAIL_JOINT)
         self.rail_qadr = int(m.jnt_qposadr[rail]) if rail >= 0 else None
