@@ -24,9 +24,11 @@ episode: $(STAMP)
 scene: $(STAMP)
 	$(VENV)/bin/teasim scene --out runs/scene --overwrite
 
+# Two pytest-xdist workers, whole files to one worker (module fixtures render once): the suite is single-threaded
+# work, and CI has two cores.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py

@@ -53,6 +53,12 @@ def _teasim(*args) -> list[str]:
     return [sys.executable, "-c", "import sys; from harvest.cli import main; sys.exit(main(sys.argv[1:]))", *args]
 
 
+def _as_from_a_terminal() -> None:
+    """A child of a process that ignores SIGINT inherits the ignoring (pytest-xdist's workers do, as does a
+    background job of a non-interactive shell); the user pressing Ctrl-C in a terminal runs teasim with the default."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_teasim_dataset_killed_mid_render_leaves_the_old_dataset(tmp_path, sig):
@@ -61,7 +67,8 @@ def test_teasim_dataset_killed_mid_render_leaves_the_old_dataset(tmp_path, sig):
     before = _tree_digest(out)
     proc = subprocess.Popen(_teasim("dataset", "--images", "40", "--images-per-tree", "40", "--seed", "5",
                                     "--out", str(out), "--overwrite"),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "MUJOCO_GL": "egl"})
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "MUJOCO_GL": "egl"},
+                            preexec_fn=_as_from_a_terminal)
     deadline = time.monotonic() + 120
     staged = []
     while time.monotonic() < deadline and proc.poll() is None and not staged:  # wait for images being written
@@ -93,7 +100,7 @@ def test_an_earlier_episode_is_never_replaced_silently_nor_lost_to_an_interrupt(
     # 20 frames per target: a run several seconds long, so the signal lands mid-episode even on a quiet machine
     proc = subprocess.Popen(_teasim(*EPISODE, "--seed", "1", "--targets", "3", "--frames", "20", "--overwrite",
                                     "--out", str(out)),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=_as_from_a_terminal)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None and not list(tmp_path.glob(".ep.partial-*/.*rrd*")):
         time.sleep(0.1)
