@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,7 +71,16 @@ from perception.pipeline import (
     single_frame_world,
 )
 from sim.config_dict import config_from_dict
-from sim.ik import ArmIK, Capsule, IKConfig, approach_axis, segment_point_distance
+from sim.ik import (
+    ArmIK,
+    Capsule,
+    ClearanceModel,
+    IKConfig,
+    approach_axis,
+    joint_path,
+    rotate_about,
+    segment_point_distance,
+)
 from sim.keypoints import PICK_INDEX
 from sim.scene import Frame, Scene, SceneConfig
 
@@ -81,6 +91,7 @@ DEFAULT_SURVEY_POINTS_M: tuple[tuple[float, float, float], ...] = (
 APPROACHES: tuple[str, ...] = ("open-loop", "servo")
 MAX_TARGETS = 1000
 OBSERVE_POSES: tuple[str, ...] = ("auto", "precut", "standoff")
+TARGET_ORDERS: tuple[str, ...] = ("cutter", "base")
 
 
 class State(enum.Enum):
@@ -140,6 +151,28 @@ class EpisodeConfig(Checked):
     obstacle_exclusion_m: float = spec(0.03, non_negative("m", 1.0), "... except those this close to the pick point "
                                                                      "(the blades must reach it)")
     leaf_obstacles: bool = spec(False, Flag(), "leaves (capsules along their longest side) join the IK's obstacles")
+    # Leaf-aware approach (docs/harvest.md "Leaf-aware approach turns"): with more than one turn the planner turns the
+    # approach axis about the stem to the first turn whose transfer and approach keep clear of the leaves and wood
+    # around the target (checked on sim.ik.ClearanceModel, not as IK constraints, so no pose becomes unreachable).
+    # Off by default: on fresh seeds 800-809 / 900-909 it took the targets with contacts from 25 to 21 but the
+    # contact events from 98 to 270 (the turned arm rubs longer where it does touch)
+    approach_turns_deg: tuple[float, ...] = spec((0.0,), Seq(Number(-90.0, 90.0, unit="deg"), min_length=1),
+                                                 "turns of the approach axis about the stem, tried in this order "
+                                                 "(0: from the arm base, always first; the scorer's reachability "
+                                                 "uses 0 alone), e.g. [0, 20, -20, 40, -40]")
+    approach_clearance_m: float = spec(0.03, non_negative("m", 0.5),
+                                       "the planner takes the first turn whose transfer and approach keep this far "
+                                       "from every leaf, twig and other stem (else the least intruding reachable "
+                                       "one); 0 = the first reachable turn")
+    approach_turn_extra_rad: float = spec(0.3, non_negative("rad", 10.0),
+                                          "a turn is not taken if its transfer turns a joint more than this beyond "
+                                          "turn 0's (a longer sweep through the canopy, a longer cycle)")
+    # cutter by default: nearest the base first jumped from one side of the canopy to the other (development seed
+    # 302 at 3 m/s: 26 of its 37 contact events in one such transfer); on fresh seeds 800-809 (oracle) the cycle
+    # fell from 1.34 to 1.28 s at 3 m/s and from 1.42 to 1.36 s at 5 m/s, contacts and harvest about the same
+    target_order: str = spec("cutter", OneOf(TARGET_ORDERS),
+                             "which reachable candidate is the next target: the one nearest the cutter where it "
+                             "stands (a short transfer), or the one nearest the arm base")
     # servo by default: with the cut sensor it harvests as open-loop at 3 m/s and more at 5 m/s (oracle, seeds 700-709:
     # 95.7 % both; 88.6 % against 67.1 %) and more with ECS-Tea at 3 m/s (seeds 600-619: 74.3 % against 71.4 %)
     approach: str = spec("servo", OneOf(APPROACHES),
@@ -388,10 +421,11 @@ class Episode:
         cfg = self.config
         return cfg.reacquire_gate_m + cfg.reacquire_gate_per_wind2_m * cfg.scene.wind.mean_speed_mps ** 2
 
-    def obstacles_near(self, p: np.ndarray) -> list[Capsule]:
-        """Static copies of the tree capsules (wood and stems) within obstacle_radius_m of p, except those
-        that pass within obstacle_exclusion_m of it."""
+    def obstacles_near(self, p: np.ndarray, leaves: bool | None = None) -> list[Capsule]:
+        """Static copies of the tree capsules (wood and stems; with `leaves` - default leaf_obstacles - the leaves
+        as capsules) within obstacle_radius_m of p, except those that pass within obstacle_exclusion_m of it."""
         m, d, cfg = self.scene.model, self.scene.data, self.config
+        leaves = cfg.leaf_obstacles if leaves is None else leaves
         out = []
         for g in self.scene.tree_geom_ids:
             if m.geom_contype[g] == 0:  # removed from the scene
@@ -400,7 +434,7 @@ class Episode:
             if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
                 axis = R[:, 2] * m.geom_size[g, 1]
                 centre, radius = d.geom_xpos[g], float(m.geom_size[g, 0])
-            elif cfg.leaf_obstacles and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            elif leaves and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
                 # a leaf: the capsule along its bounding box's longest side, as thick as its half-width
                 c, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
                 order = np.argsort(half)
@@ -467,32 +501,81 @@ class Episode:
         return cands
 
     def _plan(self, pick: np.ndarray, stem: np.ndarray | None, with_obstacles: bool = True,
-              rng: np.random.Generator | None = None, standoff: bool | None = None):
+              rng: np.random.Generator | None = None, standoff: bool | None = None,
+              first_turn_deg: float | None = None):
         """IK for the pre-cut and cut poses of a pick point (and, with `standoff` - default: when the episode
         observes from there - the camera's standoff observation pose), or None if any is unreachable
-        (restarts draw from `rng`, default the arm IK's own stream)."""
+        (restarts draw from `rng`, default the arm IK's own stream).
+
+        With obstacles, the approach axis is turned about the stem (about the vertical when it is unknown) by each
+        of approach_turns_deg in turn, the axis from the base (turn 0) first; if that is unreachable, so is the
+        point (the turns seek clearance, not reach); else the first reachable turn whose joint paths from the
+        current command through the poses to the cut keep approach_clearance_m from the leaves, twigs and other
+        stems (sim.ik.ClearanceModel) is taken, or the reachable one that intrudes least; a turn whose transfer turns
+        a joint more than approach_turn_extra_rad beyond turn 0's is not taken. With `first_turn_deg` (re-planning
+        for the fused point where the arm stands) only that turn is tried. Without obstacles (the scorer's scope)
+        only the axis from the base is tried."""
         cfg = self.config
         standoff = self.observe_pose == "standoff" if standoff is None else standoff
-        axis = approach_axis(pick, self.base, stem)
+        axis0 = approach_axis(pick, self.base, stem)
+        known = stem is not None and np.all(np.isfinite(stem)) and np.linalg.norm(stem) > 0
         # Tool y along the stem, pointing down it: the same wrist roll as the upright camera views.
-        up = -stem if stem is not None and np.all(np.isfinite(stem)) else np.array([0.0, 0.0, -1.0])
+        up = -stem if known else np.array([0.0, 0.0, -1.0])
+        pivot = np.asarray(stem, float) if known else np.array([0.0, 0.0, 1.0])
+        if first_turn_deg is None:
+            first = [0.0]
+            turns = first + [t for t in cfg.approach_turns_deg if t != 0.0] if with_obstacles else first
+        else:  # re-planning where the arm stands: its own turn only, never a swing round to another
+            first = turns = [float(first_turn_deg)]
         with self.timer.stage("ik"):
             self.ik.set_obstacles(self.obstacles_near(pick) if with_obstacles else [])
-            q0 = self.controller.q_cmd
-            plan = {"axis": axis, "up": up}
-            if standoff:
-                obs = self.ik.solve(pick - cfg.standoff_m * axis, axis, q0=q0, site=self.ik.camera_site,
-                                    up=np.array([0.0, 0.0, 1.0]), rng=rng)
-                if not obs.converged:
+            clear = (ClearanceModel(cfg.scene.arm, self.obstacles_near(pick, leaves=True), cfg.approach_clearance_m,
+                                    self.ik.fovy_deg)
+                     if with_obstacles and cfg.approach_clearance_m > 0 and len(turns) > len(first) else None)
+            best = None
+            for turn in turns:
+                if best is None and turn not in first:  # unreachable along the base's axis: no search for clearance
                     return None
-                plan["q_obs"] = q0 = obs.q
-            pre = self.ik.solve(pick - cfg.precut_offset_m * axis, axis, q0=q0, up=up, rng=rng)
-            if not pre.converged:
+                axis = rotate_about(axis0, pivot, math.radians(turn))
+                plan = self._solve_plan(pick, axis, up, standoff, rng)
+                if plan is None:
+                    continue
+                plan["turn_deg"] = float(turn)
+                if clear is None:
+                    return plan
+                q = [self.controller.q_cmd] + ([plan["q_obs"]] if standoff else []) + [plan["q_pre"], plan["q_cut"]]
+                span = float(np.max(np.abs(q[1] - q[0])))
+                if turn == 0.0:
+                    span0 = span
+                elif span > span0 + cfg.approach_turn_extra_rad:
+                    continue
+                path = [x for a, b in zip(q[:-1], q[1:]) for x in joint_path(a, b, 6)]
+                plan["intrusion_m"] = clear.intrusion_m(path)
+                if best is None or plan["intrusion_m"] < best["intrusion_m"]:
+                    best = plan
+                if plan["intrusion_m"] <= 0.0:
+                    break
+        return best
+
+    def _solve_plan(self, pick: np.ndarray, axis: np.ndarray, up: np.ndarray, standoff: bool,
+                    rng: np.random.Generator | None) -> dict | None:
+        """The poses of one approach axis (IK from the current command), or None if one is unreachable."""
+        cfg = self.config
+        q0 = self.controller.q_cmd
+        plan = {"axis": axis, "up": up}
+        if standoff:
+            obs = self.ik.solve(pick - cfg.standoff_m * axis, axis, q0=q0, site=self.ik.camera_site,
+                                up=np.array([0.0, 0.0, 1.0]), rng=rng)
+            if not obs.converged:
                 return None
-            cut = self.ik.solve(pick, axis, q0=pre.q, up=up, rng=rng)
-            if not cut.converged:
-                return None
-            plan.update(q_pre=pre.q, q_cut=cut.q)
+            plan["q_obs"] = q0 = obs.q
+        pre = self.ik.solve(pick - cfg.precut_offset_m * axis, axis, q0=q0, up=up, rng=rng)
+        if not pre.converged:
+            return None
+        cut = self.ik.solve(pick, axis, q0=pre.q, up=up, rng=rng)
+        if not cut.converged:
+            return None
+        plan.update(q_pre=pre.q, q_cut=cut.q)
         return plan
 
     def _localize(self, frames: list[Frame], predicted_world: np.ndarray, gate_m: float) -> Localization:
@@ -547,8 +630,9 @@ class Episode:
 
     def select(self, cands: list[Candidate]) -> tuple[Candidate, dict] | None:
         cfg = self.config
+        start = self.controller.cutter_pos() if cfg.target_order == "cutter" else self.base
         order = sorted((c for c in cands if c.score >= cfg.min_score and c.pick_conf > 0),
-                       key=lambda c: (float(np.linalg.norm(c.pick_world - self.base)), -c.score))
+                       key=lambda c: (float(np.linalg.norm(c.pick_world - start)), -c.score))
         for c in order:
             plan = self._plan(c.pick_world, None)  # a single-frame stem direction is too noisy to plan with
             cands.remove(c)
@@ -590,7 +674,7 @@ class Episode:
         if at_precut and not np.isfinite(loc.keypoints_world[PICK_INDEX]).all():
             # The close pre-cut view can miss the pick point (out of the image, occluded): look again from the
             # standoff pose, then transfer to the pre-cut pose.
-            far = self._plan(cand.pick_world, None, standoff=True)
+            far = self._plan(cand.pick_world, None, standoff=True, first_turn_deg=plan.get("turn_deg"))
             if far is not None:
                 at_precut = False
                 self._set_state(State.OBSERVE)
@@ -632,7 +716,11 @@ class Episode:
             return stop(f"not cut, not a tea shoot by its 3-D size ({why})")
         stem = loc.keypoints_world[PICK_INDEX - 1] - pick
         stem = stem if np.isfinite(stem).all() and np.linalg.norm(stem) > 1e-4 else None
-        plan = self._plan(pick, stem, standoff=False) or self._plan(pick, None, standoff=False)
+        turn = plan.get("turn_deg")  # the turn the arm stands on: tried first, so the approach does not swing round
+        plan = None
+        for t in dict.fromkeys([turn, 0.0]):  # the arm's own turn with or without the fused stem, then the base's
+            plan = (plan or self._plan(pick, stem, standoff=False, first_turn_deg=t)
+                    or self._plan(pick, None, standoff=False, first_turn_deg=t))
         if plan is None:
             return stop(self._unreachable_note(gt))
         self.controller.ignore_geoms[:] = (sc.geom_shoot == gi) if gi is not None else False

@@ -97,16 +97,70 @@ def segment_point_distance(p0: np.ndarray, p1: np.ndarray, x: np.ndarray) -> flo
     return float(np.linalg.norm(p0 + t * d - x))
 
 
-def build_ik_model(arm: ArmConfig, fovy_deg: float, obstacles: list[Capsule] = ()) -> mujoco.MjModel:
-    """The arm (as in sim.arm) plus static capsules named obs0..obsM-1 in the world body."""
+def build_ik_model(arm: ArmConfig, fovy_deg: float, obstacles: list[Capsule] = (),
+                   margin_m: float = 0.0) -> mujoco.MjModel:
+    """The arm (as in sim.arm) plus static capsules named obs0..obsM-1 in the world body (with a collision
+    margin of `margin_m`: arm-capsule pairs closer than that are reported as contacts with their distance)."""
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
     add_arm(spec, arm, fovy_deg)
     for i, c in enumerate(obstacles):
         spec.worldbody.add_geom(name=f"obs{i}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                                 fromto=[*np.asarray(c.p0, float), *np.asarray(c.p1, float)],
-                                size=[max(c.radius_m, 1e-4), 0, 0], contype=1, conaffinity=0)
+                                size=[max(c.radius_m, 1e-4), 0, 0], contype=1, conaffinity=0, margin=margin_m)
     return spec.compile()
+
+
+def rotate_about(v: np.ndarray, pivot: np.ndarray, angle_rad: float) -> np.ndarray:
+    """`v` rotated by `angle_rad` about the direction `pivot` (right hand; Rodrigues)."""
+    v, k = np.asarray(v, float), np.asarray(pivot, float) / np.linalg.norm(pivot)
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return v * c + np.cross(k, v) * s + k * float(k @ v) * (1.0 - c)
+
+
+class ClearanceModel:
+    """How close the arm comes to static capsules (e.g. the leaves and wood around a target) along joint paths: a
+    query of the IK's arm model, not a constraint of the IK (the planner ranks motions with it).
+
+    `clearance_m(q)` is the smallest distance between an arm geom and a capsule at q, capped at `margin_m` (MuJoCo's
+    collision detection with the capsules' margins); `intrusion_m(qs)` sums margin_m - clearance over joint
+    configurations: 0 when the whole path keeps margin_m from every capsule."""
+
+    def __init__(self, arm: ArmConfig, obstacles: list[Capsule], margin_m: float, fovy_deg: float = 43.0) -> None:
+        if not margin_m > 0:
+            raise ValueError(f"ClearanceModel: margin_m must be > 0, not {margin_m!r}")
+        self.margin_m = float(margin_m)
+        self.obstacles = list(obstacles)
+        self.model = build_ik_model(arm, fovy_deg, self.obstacles, self.margin_m)  # contacts from margin_m apart
+        names = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(self.model.ngeom)]
+        self._obstacle = np.array([n is not None and n.startswith("obs") for n in names], bool)
+        self.data = mujoco.MjData(self.model)
+
+    def clearance_m(self, q: np.ndarray) -> float:
+        """Smallest arm-capsule distance at joint angles q (negative: penetration), at most margin_m."""
+        if not self.obstacles:
+            return self.margin_m
+        d = self.data
+        d.qpos[:] = np.asarray(q, float)
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_collision(self.model, d)
+        n = d.ncon
+        if n == 0:
+            return self.margin_m
+        g = d.contact.geom[:n]
+        hit = self._obstacle[g[:, 0]] ^ self._obstacle[g[:, 1]]
+        return min(self.margin_m, float(d.contact.dist[:n][hit].min())) if hit.any() else self.margin_m
+
+    def intrusion_m(self, qs) -> float:
+        """Sum over the configurations of how far each comes inside margin_m of a capsule (0: clear)."""
+        return float(sum(self.margin_m - self.clearance_m(q) for q in qs))
+
+
+def joint_path(q0: np.ndarray, q1: np.ndarray, samples: int) -> list[np.ndarray]:
+    """`samples` configurations evenly along the joint-space line from q0 (excluded) to q1 (included): the path of a
+    minimum-jerk joint move, and near that of a short IK-tracked straight cutter move."""
+    q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
+    return [q0 + (k / samples) * (q1 - q0) for k in range(1, samples + 1)]
 
 
 class ArmIK:
@@ -145,6 +199,7 @@ class ArmIK:
     def set_obstacles(self, obstacles: list[Capsule]) -> None:
         """Rebuild the IK model with these static capsules (an empty list removes collision avoidance)."""
         self.obstacles = list(obstacles)
+        self._clearance: ClearanceModel | None = None
         self.model = build_ik_model(self.arm, self.fovy_deg, self.obstacles)
         names = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(self.model.ngeom)]
         moving = set(self.desc.moving_geoms)
@@ -197,18 +252,12 @@ class ArmIK:
         return T[:3, 3].copy(), T[:3, :3] @ np.asarray(self.site_axes(site)[0])
 
     def clearance_m(self, q: np.ndarray) -> float:
-        """Smallest distance between arm geoms and the obstacle copies at q (inf without obstacles)."""
+        """Smallest distance between arm geoms and the obstacle copies at q, at most 0.5 m (inf without obstacles)."""
         if not self.obstacles:
             return math.inf
-        self.configuration.update(np.asarray(q, float))
-        m, d = self.model, self.configuration.data
-        gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
-        best = math.inf
-        ft = np.zeros(6)
-        for i in range(len(self.obstacles)):
-            for a in self.arm_geoms:
-                best = min(best, mujoco.mj_geomDistance(m, d, gid(a), gid(f"obs{i}"), 0.5, ft))
-        return best
+        if self._clearance is None:  # built once per obstacle set (set_obstacles resets it)
+            self._clearance = ClearanceModel(self.arm, self.obstacles, 0.5, self.fovy_deg)
+        return self._clearance.clearance_m(q)
 
     def nearest_equivalent(self, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         """q with each joint shifted by a multiple of 2 pi (same pose) to lie nearest q_ref within its range."""

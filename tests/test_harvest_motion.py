@@ -100,15 +100,21 @@ def test_the_cutter_reaches_its_goal_before_the_cut_with_the_joint_feedback():
     default = ControllerConfig()
     errors = {}
     for gain in (0.0, default.joint_feedback_gain):
-        cfg = EpisodeConfig(scene=scene, detector="oracle",
+        # the approach axis from the base alone (approach_turns_deg): this test is about the servos' lag on the
+        # re-orienting approach, not about which approach the planner picks among the leaves
+        cfg = EpisodeConfig(scene=scene, detector="oracle", approach_turns_deg=(0.0,),
                             controller=dataclasses.replace(default, joint_feedback_gain=gain))
         ep = Episode(cfg)
         try:
             errors[gain] = []
             for kp in ep.scene.keypoints_world():
                 pick = kp[PICK_INDEX]
-                survey, fused = ep._plan(pick, None), ep._plan(pick, kp[PICK_INDEX - 1] - pick, standoff=False)
-                if survey is None or fused is None:
+                survey = ep._plan(pick, None)
+                if survey is None:
+                    continue
+                # the fused point's plan on the survey plan's approach turn, as the episode re-plans
+                fused = ep._plan(pick, kp[PICK_INDEX - 1] - pick, standoff=False, first_turn_deg=survey["turn_deg"])
+                if fused is None:
                     continue
                 ep.controller.move_joints(survey["q_pre"])  # the episode's observation pose
                 ep.controller.settle()

@@ -1,0 +1,152 @@
+"""The leaf-aware approach (issue 11, zero arm-tree contacts before the cut): sim.ik.ClearanceModel measures how
+close the arm comes to static capsules, and the episode's planner turns the approach axis about the stem to a turn
+whose transfer and approach keep clear of them."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.arm import ArmConfig
+from sim.ik import ArmIK, Capsule, ClearanceModel, joint_path, rotate_about
+
+
+def _cutter_frame(ik: ArmIK, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ik.configuration.update(q)
+    T = ik.configuration.get_transform_frame_to_world(ik.cutter_site, "site").as_matrix()
+    return T[:3, 3].copy(), T[:3, :3].copy()
+
+
+def test_rotate_about_turns_a_vector_about_an_axis_by_the_right_hand_rule():
+    np.testing.assert_allclose(rotate_about(np.array([1.0, 0, 0]), np.array([0, 0, 2.0]), math.pi / 2), [0, 1, 0],
+                               atol=1e-12)
+    v = rotate_about(np.array([1.0, 0, 1.0]), np.array([0, 0, 1.0]), math.radians(40))
+    np.testing.assert_allclose(v, [math.cos(math.radians(40)), math.sin(math.radians(40)), 1.0], atol=1e-12)
+
+
+def test_clearance_is_the_distance_from_the_blade_tips_to_a_capsule_in_front_of_them():
+    """A capsule 5 cm (then 2 cm) in front of the cutter site, along tool y: the nearest arm geom is a blade's
+    front face, whose inner edge lies 2 mm off the tool axis (blades at x = +-6 mm, 4 mm half-width), so the
+    clearance is sqrt(0.002^2 + d^2) - r."""
+    arm = ArmConfig()
+    ik = ArmIK(arm)
+    q = ik.nominal_q
+    p, R = _cutter_frame(ik, q)
+    r = 0.005
+    for d in (0.05, 0.02):
+        c = p + d * R[:, 2]
+        leaf = Capsule(c - 0.01 * R[:, 1], c + 0.01 * R[:, 1], r)
+        expected = math.hypot(0.002, d) - r
+        assert ClearanceModel(arm, [leaf], 0.1).clearance_m(q) == pytest.approx(expected, abs=3e-4)
+        tight = ClearanceModel(arm, [leaf], 0.03)
+        assert tight.clearance_m(q) == pytest.approx(min(0.03, expected), abs=3e-4)
+        assert tight.intrusion_m([q, q]) == pytest.approx(2 * max(0.0, 0.03 - expected), abs=6e-4)
+    assert ClearanceModel(arm, [], 0.03).clearance_m(q) == 0.03
+    with pytest.raises(ValueError, match="margin_m"):
+        ClearanceModel(arm, [], 0.0)
+
+
+def test_joint_path_ends_at_the_goal_and_is_evenly_spaced():
+    path = joint_path(np.zeros(6), np.ones(6), 4)
+    np.testing.assert_allclose(np.array(path)[:, 0], [0.25, 0.5, 0.75, 1.0])
+
+
+def test_the_planner_turns_the_approach_away_from_a_leaf_in_its_way():
+    """A 2 mm leaf capsule across the base's approach line, 8 cm before a reachable pick point of the CI scene: the
+    axis from the base (turn 0) passes it with the blades, so the planner takes another turn; by hand, a turn of
+    40 deg puts the blade tips' line 8 sin 40 = 5.1 cm from the leaf at its nearest, 3.9 cm once the blades' outer
+    edges (1 cm off the axis) and the leaf's radius are taken off, more than the 3 cm margin."""
+    import dataclasses
+    from pathlib import Path
+
+    from harvest.episode import Episode, EpisodeConfig
+    from sim.keypoints import PICK_INDEX
+    from sim.scene import SceneConfig
+
+    scene = SceneConfig.from_toml(Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml")
+    cfg = EpisodeConfig(scene=scene, detector="oracle", approach_turns_deg=(0.0, 20.0, -20.0, 40.0, -40.0),
+                        approach_turn_extra_rad=10.0)  # the turns on (off by default), any transfer span
+    ep = Episode(cfg)
+    try:
+        ep.obstacles_near = lambda p, leaves=None: []  # nothing else in the way: the leaf alone decides
+        kp = ep.scene.keypoints_world()
+        pick = next(k[PICK_INDEX] for k in kp if ep._plan(k[PICK_INDEX], None) is not None)
+        straight = ep._plan(pick, None)
+        assert straight["turn_deg"] == 0.0 and straight["intrusion_m"] == 0.0  # clear: the axis from the base
+        a0 = straight["axis"]
+        across = np.cross(a0, [0.0, 0.0, 1.0])
+        across /= np.linalg.norm(across)
+        c = pick - 0.08 * a0
+        leaf = Capsule(c - 0.004 * across, c + 0.004 * across, 0.002)
+        ep.obstacles_near = lambda p, leaves=None: [leaf] if leaves else []
+        clear = ClearanceModel(cfg.scene.arm, [leaf], cfg.approach_clearance_m)
+        q = [ep.controller.q_cmd, straight["q_pre"], straight["q_cut"]]
+        assert clear.intrusion_m([x for a, b in zip(q[:-1], q[1:]) for x in joint_path(a, b, 6)]) > 0
+        plan = ep._plan(pick, None)
+        # with the default limit, no turn whose transfer turns a joint more than 0.3 rad beyond turn 0's is taken
+        ep.config = dataclasses.replace(cfg, approach_turn_extra_rad=EpisodeConfig().approach_turn_extra_rad)
+        limited = ep._plan(pick, None)
+    finally:
+        ep.scene.close()
+    assert plan is not None and plan["turn_deg"] != 0.0 and plan["intrusion_m"] == 0.0
+    span = lambda p: float(np.max(np.abs(p["q_pre"] - ep.controller.q_cmd)))  # noqa: E731
+    assert limited is not None and span(limited) <= span(straight) + ep.config.approach_turn_extra_rad
+    assert span(plan) > span(straight) + ep.config.approach_turn_extra_rad  # so the limit refused +-40 here
+    assert abs(plan["turn_deg"]) == 40.0  # +-20 deg: 8 sin 20 = 2.7 cm, less the blades and leaf, is inside 3 cm
+    # by hand: the blade tips' line from the pre-cut point to the pick point keeps > 3 cm + 1 cm + 2 mm from the leaf
+    axis = plan["axis"]
+    s = np.linspace(0.0, cfg.precut_offset_m, 121)
+    line = pick - s[:, None] * axis
+    assert np.min(np.linalg.norm(line - c, axis=1)) > cfg.approach_clearance_m + 0.012
+    # turned about the vertical (no stem direction yet): the same tilt, the horizontal bearing 40 deg round
+    assert axis[2] == pytest.approx(a0[2], abs=1e-12)
+    h, h0 = axis[:2] / np.linalg.norm(axis[:2]), a0[:2] / np.linalg.norm(a0[:2])
+    assert math.degrees(math.acos(float(np.clip(h @ h0, -1, 1)))) == pytest.approx(40.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("order", ["cutter", "base"])
+def test_the_next_target_is_the_reachable_candidate_nearest_the_cutter_or_the_base(order):
+    """Two candidates by hand: A 10 cm from the cutter and 60 cm from the base, B 30 cm from both: `cutter` takes
+    A first, `base` takes B; an unreachable nearer candidate is skipped (and counted)."""
+    from pathlib import Path
+
+    from harvest.episode import Episode, EpisodeConfig
+    from harvest.survey import Candidate
+    from sim.keypoints import PICK_INDEX
+    from sim.scene import SceneConfig
+
+    scene = SceneConfig.from_toml(Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml")
+    ep = Episode(EpisodeConfig(scene=scene, detector="oracle", target_order=order))
+    try:
+        cutter, base = ep.controller.cutter_pos(), ep.base
+
+        def cand(p):
+            kp = np.full((8, 3), np.nan)
+            kp[PICK_INDEX] = p
+            return Candidate(kp, score=0.9, pick_conf=0.9)
+
+        # A: on the far side of the cutter from the base; B: 30 cm from the base, 30 cm from the cutter
+        u = (cutter - base) / np.linalg.norm(cutter - base)
+        a = cand(cutter + 0.1 * u)
+        r = float(np.linalg.norm(cutter - base))
+        w = np.cross(u, [0.0, 0.0, 1.0])
+        w /= np.linalg.norm(w)
+        x = r / 2  # the point 30 cm from both lies on the bisecting plane, r/2 along u
+        b = cand(base + x * u + math.sqrt(0.3 ** 2 - x ** 2) * w)
+        assert np.linalg.norm(b.pick_world - base) == pytest.approx(0.3)
+        assert np.linalg.norm(b.pick_world - cutter) == pytest.approx(0.3)
+        assert np.linalg.norm(a.pick_world - cutter) == pytest.approx(0.1)
+        planned = []
+        ep._plan = lambda p, stem, **k: planned.append(p.copy()) or {"turn_deg": 0.0}
+        cands = [b, a]
+        chosen, _ = ep.select(cands)
+        assert chosen is (a if order == "cutter" else b)
+        assert len(cands) == 1 and len(planned) == 1
+        # the first choice unreachable: the other one is taken and the miss counted
+        ep._plan = lambda p, stem, **k: None if np.allclose(p, chosen.pick_world) else {"turn_deg": 0.0}
+        ep.unreachable = before = 0  # set by the episode per station
+        cands = [b, a]
+        second, _ = ep.select(cands)
+        assert second is (b if order == "cutter" else a) and ep.unreachable == before + 1 and cands == []
+    finally:
+        ep.scene.close()
