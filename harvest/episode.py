@@ -167,10 +167,10 @@ class EpisodeConfig(Checked):
     approach_turn_extra_rad: float = spec(0.3, non_negative("rad", 10.0),
                                           "a turn is not taken if its transfer turns a joint more than this beyond "
                                           "turn 0's (a longer sweep through the canopy, a longer cycle)")
-    # cutter by default: nearest the base first jumped from one side of the canopy to the other (development seed
-    # 302 at 3 m/s: 26 of its 37 contact events in one such transfer); on fresh seeds 800-809 (oracle) the cycle
-    # fell from 1.34 to 1.28 s at 3 m/s and from 1.42 to 1.36 s at 5 m/s, contacts and harvest about the same
-    target_order: str = spec("cutter", OneOf(TARGET_ORDERS),
+    # base by default. `cutter` (nearest the cutter where it stands: shorter transfers) shortened the cycle by 0.03-0.07 s
+    # on fresh seeds 800-819, but harvested 114/122 against 120/123 at 3 m/s (oracle; 101 against 99 of 122 at 5 m/s,
+    # ECS-Tea 60/79 against 56/78 on 900-909): the same over all cells, below the 95 % target at 3 m/s
+    target_order: str = spec("base", OneOf(TARGET_ORDERS),
                              "which reachable candidate is the next target: the one nearest the cutter where it "
                              "stands (a short transfer), or the one nearest the arm base")
     # servo by default: with the cut sensor it harvests as open-loop at 3 m/s and more at 5 m/s (oracle, seeds 700-709:

@@ -113,11 +113,11 @@ def test_default_detector_episode_runs_on_the_shipped_weights(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 11: on this seed the servo with the cut sensor harvests 3 of 4 and the open-loop cut "
-                          "4 of 4 (with approach_turns_deg on, the servo harvested more; with the base-nearest order, "
-                          "3 each); over the development seeds 300-319 at 5 m/s the sensed cut harvests 79.6 % against "
-                          "the open-loop cut's 64.4 %, and 88.6 % against 67.1 % on the fresh seeds 700-709 "
-                          "(docs/harvest.md 'Sensed cut')", strict=False)
+@pytest.mark.xfail(reason="issue 11: on this seed the servo with the cut sensor harvests 3 of 4 like the open-loop cut, "
+                          "a tie (target_order cutter: 3 against 4; approach_turns_deg on: the servo more); over the "
+                          "development seeds 300-319 at 5 m/s the sensed cut harvests 79.6 % against the open-loop "
+                          "cut's 64.4 %, and 88.6 % against 67.1 % on the fresh seeds 700-709 (docs/harvest.md "
+                          "'Sensed cut')", strict=False)
 def test_servo_cut_harvests_more_than_the_open_loop_cut_at_5_mps(tmp_path):
     """Issue 11: the same CI scene and seed in 5 m/s gusts; the servo observes from the pre-cut pose and keeps
     the wrist camera in the loop, then waits at the predicted pick point and closes the blades when the cut
