@@ -78,10 +78,10 @@ from sim.ik import (
     IKConfig,
     approach_axis,
     joint_path,
-    rotate_about,
     segment_point_distance,
 )
 from sim.keypoints import PICK_INDEX
+from sim.rotations import axis_rotation
 from sim.scene import Frame, Scene, SceneConfig
 
 DEFAULT_SURVEY_POINTS_M: tuple[tuple[float, float, float], ...] = (
@@ -536,7 +536,7 @@ class Episode:
             for turn in turns:
                 if best is None and turn not in first:  # unreachable along the base's axis: no search for clearance
                     return None
-                axis = rotate_about(axis0, pivot, math.radians(turn))
+                axis = axis_rotation(pivot, math.radians(turn)) @ axis0
                 plan = self._solve_plan(pick, axis, up, standoff, rng)
                 if plan is None:
                     continue

@@ -111,13 +111,6 @@ def build_ik_model(arm: ArmConfig, fovy_deg: float, obstacles: list[Capsule] = (
     return spec.compile()
 
 
-def rotate_about(v: np.ndarray, pivot: np.ndarray, angle_rad: float) -> np.ndarray:
-    """`v` rotated by `angle_rad` about the direction `pivot` (right hand; Rodrigues)."""
-    v, k = np.asarray(v, float), np.asarray(pivot, float) / np.linalg.norm(pivot)
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return v * c + np.cross(k, v) * s + k * float(k @ v) * (1.0 - c)
-
-
 class ClearanceModel:
     """How close the arm comes to static capsules (e.g. the leaves and wood around a target) along joint paths: a
     query of the IK's arm model, not a constraint of the IK (the planner ranks motions with it).

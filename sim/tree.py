@@ -14,6 +14,7 @@ import numpy as np
 
 from perception.checks import Checked, Number, Seq, integer, non_negative, pair, positive, spec
 from sim.errors import ConfigError
+from sim.rotations import axis_rotation
 
 MAX_STEM_RADIUS_M = 0.005  # a tender "one bud, three leaves" stem is 1-3 mm thick
 
@@ -167,20 +168,13 @@ def frame_from_z(z: np.ndarray, hint: np.ndarray | None = None) -> np.ndarray:
     return np.stack([x, y, z], axis=1)
 
 
-def _rot_axis(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues rotation matrix."""
-    a = _unit(axis)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
-
-
 def _leaf_frame(stem_axis: np.ndarray, azimuth_dir: np.ndarray, angle_from_stem: float, roll: float) -> np.ndarray:
     """Leaf frame: midrib at angle_from_stem off the stem, towards azimuth_dir; upper side towards the stem tip."""
     x = _unit(math.cos(angle_from_stem) * stem_axis + math.sin(angle_from_stem) * azimuth_dir)
     y = _unit(np.cross(stem_axis, azimuth_dir))
     z = np.cross(x, y)
     R = np.stack([x, y, z], axis=1)
-    return R @ _rot_axis(np.array([1.0, 0.0, 0.0]), roll)
+    return R @ axis_rotation(np.array([1.0, 0.0, 0.0]), roll)
 
 
 def _shoot(rng: np.random.Generator, cfg: TreeConfig, sid: int, base: np.ndarray, twig_dir: np.ndarray) -> ShootSpec:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sim.arm import ArmConfig
-from sim.ik import ArmIK, Capsule, ClearanceModel, joint_path, rotate_about
+from sim.ik import ArmIK, Capsule, ClearanceModel, joint_path
+from sim.rotations import axis_rotation
 
 
 def _cutter_frame(ik: ArmIK, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -17,10 +18,10 @@ def _cutter_frame(ik: ArmIK, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return T[:3, 3].copy(), T[:3, :3].copy()
 
 
-def test_rotate_about_turns_a_vector_about_an_axis_by_the_right_hand_rule():
-    np.testing.assert_allclose(rotate_about(np.array([1.0, 0, 0]), np.array([0, 0, 2.0]), math.pi / 2), [0, 1, 0],
+def test_axis_rotation_turns_a_vector_about_an_axis_by_the_right_hand_rule():
+    np.testing.assert_allclose(axis_rotation(np.array([0, 0, 2.0]), math.pi / 2) @ np.array([1.0, 0, 0]), [0, 1, 0],
                                atol=1e-12)
-    v = rotate_about(np.array([1.0, 0, 1.0]), np.array([0, 0, 1.0]), math.radians(40))
+    v = axis_rotation(np.array([0, 0, 1.0]), math.radians(40)) @ np.array([1.0, 0, 1.0])
     np.testing.assert_allclose(v, [math.cos(math.radians(40)), math.sin(math.radians(40)), 1.0], atol=1e-12)
 
 
