@@ -674,7 +674,7 @@ class Episode:
         if at_precut and not np.isfinite(loc.keypoints_world[PICK_INDEX]).all():
             # The close pre-cut view can miss the pick point (out of the image, occluded): look again from the
             # standoff pose, then transfer to the pre-cut pose.
-            far = self._plan(cand.pick_world, None, standoff=True, first_turn_deg=plan.get("turn_deg"))
+            far = self._plan(cand.pick_world, None, standoff=True, first_turn_deg=plan["turn_deg"])
             if far is not None:
                 at_precut = False
                 self._set_state(State.OBSERVE)
@@ -716,11 +716,13 @@ class Episode:
             return stop(f"not cut, not a tea shoot by its 3-D size ({why})")
         stem = loc.keypoints_world[PICK_INDEX - 1] - pick
         stem = stem if np.isfinite(stem).all() and np.linalg.norm(stem) > 1e-4 else None
-        turn = plan.get("turn_deg")  # the turn the arm stands on: tried first, so the approach does not swing round
-        plan = None
-        for t in dict.fromkeys([turn, 0.0]):  # the arm's own turn with or without the fused stem, then the base's
-            plan = (plan or self._plan(pick, stem, standoff=False, first_turn_deg=t)
+        # the turn the arm stands on first (so the approach does not swing round), with or without the fused stem;
+        # then the base's
+        for t in dict.fromkeys([plan["turn_deg"], 0.0]):
+            plan = (self._plan(pick, stem, standoff=False, first_turn_deg=t)
                     or self._plan(pick, None, standoff=False, first_turn_deg=t))
+            if plan is not None:
+                break
         if plan is None:
             return stop(self._unreachable_note(gt))
         self.controller.ignore_geoms[:] = (sc.geom_shoot == gi) if gi is not None else False
