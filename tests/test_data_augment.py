@@ -251,3 +251,20 @@ def test_instances_without_keypoints_survive_photometric_and_occlusion() -> None
     sample = Sample(np.full((H, W, 3), 90, np.uint8), (inst,), "blank")
     out = augment(sample, only(occlusion_probability=1.0, noise_probability=1.0), np.random.default_rng(0))
     assert len(out.instances) == 1 and out.instances[0].visibility.tolist() == [0] * 8
+
+
+def test_parse_overrides_checks_each_value_by_its_declaration() -> None:
+    from perception.data.augment import FIELD_SET, field_set_off, parse_overrides
+    from perception.errors import ConfigError
+
+    assert parse_overrides(["fog_probability=0.25", " rain_streak_count = 40"]) == {"fog_probability": 0.25,
+                                                                                   "rain_streak_count": 40}
+    off = AugmentConfig(**field_set_off())
+    assert all(getattr(off, f"{n}_probability") == 0.0 for n in FIELD_SET)
+    assert off.mosaic_probability == 1.0 and off.flip_probability == 0.5 and off.hsv_probability == 1.0
+    with pytest.raises(ConfigError, match="NAME=VALUE"):
+        parse_overrides(["fog_probability"])
+    with pytest.raises(ConfigError, match="augment.fog_probability"):
+        parse_overrides(["fog_probability=abc"])
+    with pytest.raises(ConfigError, match="blur_sigma_px_min"):  # min above the default max 2.0
+        parse_overrides(["blur_sigma_px_min=3"])

@@ -69,3 +69,21 @@ def test_ablate_refuses_an_earlier_ablation_and_resumes_only_with_the_same_setti
     argv[argv.index("--epochs") + 1] = "2"
     assert main([*argv, "--resume"]) == 2
     assert "epochs" in capsys.readouterr().err
+
+
+def test_augment_flags_reach_the_saved_config_and_bad_ones_are_refused_before_training(tiny_data, tmp_path, capsys):
+    import json
+
+    run = tmp_path / "aug"
+    assert _train(tiny_data, run, "--no-field-aug", "--augment", "fog_probability=0.3", "--augment",
+                  "occlusion_count_max=2", "--mosaic-canvas", "1") == 0
+    saved = json.loads((run / "config.json").read_text())["augment"]
+    # the field set off, then the explicit override wins over it; integers stay integers
+    assert saved == {"mosaic_canvas_scale": 1.0, "rotation_probability": 0.0, "occlusion_probability": 0.0,
+                     "brightness_probability": 0.0, "fog_probability": 0.3, "rain_probability": 0.0,
+                     "blur_probability": 0.0, "noise_probability": 0.0, "occlusion_count_max": 2}
+    for bad, named in (("fog=0.3", "fog=0.3"), ("fog_probability=1.5", "augment.fog_probability"),
+                       ("occlusion_count_max=2.5", "augment.occlusion_count_max"), ("blur_sigma_px_min=9", "blur_sigma_px_min")):
+        assert _train(tiny_data, tmp_path / "bad", "--augment", bad) == 2
+        assert named in capsys.readouterr().err
+        assert not (tmp_path / "bad").exists()

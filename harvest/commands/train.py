@@ -41,6 +41,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mosaic-canvas", type=float, default=2.0,
                    help="mosaic canvas in output sizes: 2 (default) lays four whole images on a canvas twice the "
                         "input and crops; 1 is the earlier one-image canvas")
+    p.add_argument("--augment", action="append", default=[], metavar="NAME=VALUE",
+                   help="override one augmentation setting (a field of perception.data.augment.AugmentConfig, "
+                        "docs/training.md), e.g. fog_probability=0 or affine_scale_fraction=0.3; repeat for several")
+    p.add_argument("--no-field-aug", action="store_true",
+                   help="turn the paper's field augmentations off (rotation, occlusion, brightness, fog, rain, blur, "
+                        "noise: 0.1 each by default), leaving the reference trainer's pipeline")
     p.add_argument("--small-box-px", **flag(TrainConfig, "small_box_px"))
     p.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
                    help="CPU bfloat16 autocast + channels_last (auto: where the CPU has AMX / AVX512-BF16)")
@@ -71,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
                              close_mosaic=args.close_mosaic, val_period=args.val_period, threads=args.threads,
                              warmup_epochs=args.warmup_epochs, limit=args.limit, square=not args.rect,
                              small_box_px=args.small_box_px, bf16=BF16[args.bf16],
-                             augment={"mosaic_canvas_scale": args.mosaic_canvas} if args.mosaic_canvas != 2.0 else {})
+                             augment=augment_overrides(args))
     if args.export is not None and args.export.is_dir():
         raise ConfigError("--export", str(args.export), "is a folder; name the weights file to write")
     if args.resume and args.overwrite:
@@ -96,6 +102,17 @@ def run(args: argparse.Namespace) -> int:
         write_bytes_atomic(args.export, (args.out / "best.pt").read_bytes())
         print(f"exported {args.export}")
     return 0
+
+
+def augment_overrides(args: argparse.Namespace) -> dict:
+    """The AugmentConfig overrides of --mosaic-canvas, --no-field-aug and --augment (applied in that order)."""
+    from perception.data.augment import field_set_off, parse_overrides
+
+    out: dict = {"mosaic_canvas_scale": args.mosaic_canvas} if args.mosaic_canvas != 2.0 else {}
+    if args.no_field_aug:
+        out.update(field_set_off())
+    out.update(parse_overrides(args.augment))
+    return out
 
 
 RUN_FILES = ("last.pt", "best.pt", "results.csv", "results.png", "config.json")

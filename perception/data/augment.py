@@ -16,6 +16,7 @@ is not the output size (no mosaic) is centred on it by the same affine (a letter
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -101,6 +102,33 @@ class AugmentConfig(Checked):
     def box_filter(self) -> BoxFilter:
         """The rule that drops degenerate transformed boxes."""
         return BoxFilter(self.min_box_side_px, self.min_area_kept_fraction)
+
+
+FIELD_SET: tuple[str, ...] = ("rotation", "occlusion", "brightness", "fog", "rain", "blur", "noise")  # the paper's
+
+
+def field_set_off() -> dict[str, float]:
+    """AugmentConfig overrides that turn the paper's field set off (the reference trainer's pipeline)."""
+    return {f"{name}_probability": 0.0 for name in FIELD_SET}
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, float | int]:
+    """'name=value' strings -> AugmentConfig overrides, each value parsed and checked by the field's declaration."""
+    fields = {f.name: f for f in dataclasses.fields(AugmentConfig)}
+    out: dict[str, float | int] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or name not in fields:
+            raise ConfigError("augment", item, "must be NAME=VALUE with NAME one of " + ", ".join(fields))
+        check = fields[name].metadata["check"]
+        try:
+            value = check.parse(text.strip())
+        except argparse.ArgumentTypeError:
+            raise ConfigError(f"augment.{name}", text, f"must be {check.describe()}") from None
+        out[name] = check.check(f"augment.{name}", value)
+    AugmentConfig(**out)  # the cross-field rules (min <= max)
+    return out
 
 
 def _mosaic(sample: Sample, others: Sequence[Sample], c: AugmentConfig, rng: np.random.Generator,
