@@ -311,7 +311,7 @@ class ArmController:
     @_charged("servo")
     def move_tracking(self, goal: Callable[[float | None], np.ndarray], axis: np.ndarray,
                       up: np.ndarray | None = None, speed_m_s: float | None = None, hold_max_s: float = 0.0,
-                      window_m: float = 0.0, sensor: CutSensor | None = None) -> float:
+                      window_m: float = 0.0, sensor: CutSensor | None = None, close_on_timeout: bool = True) -> float:
         """The approach of `move_linear` to a moving goal: `goal(remaining_s)` is asked every tick with the
         time left on the path (None before the path is planned; it may capture frames, re-localize and
         predict the pick point at the cut) and the min-jerk path from the start is re-aimed at its answer; after the path's
@@ -319,8 +319,8 @@ class ArmController:
         blade window) or `hold_max_s` passes. With a `sensor` it follows the goal for up to sensor.wait_s instead,
         reading the beams at every physics step, and returns once the blades have closed: sensor.latency_s +
         blade_close_s after the state in which they first saw the stem in the mouth, or blade_close_s after the
-        wait ran out (`last_cut_trigger` says which: "beam" or "timeout"; None without a sensor). Returns the time
-        taken."""
+        wait ran out (`last_cut_trigger` says which: "beam" or "timeout"; None without a sensor), unless
+        `close_on_timeout` is False: then a wait that runs out leaves the blades open. Returns the time taken."""
         cfg = self.config
         sc = self.scene
         speed = speed_m_s or cfg.approach_speed_m_s
@@ -365,6 +365,8 @@ class ArmController:
         close_at = (sc.time - dt + sensor.latency_s if stopped else sc.time) + sensor.blade_close_s
         self.last_cut_trigger = "beam" if stopped else "timeout"
         self._command(self.q_cmd)  # hold where the cutter is while the blades close
+        if not stopped and not close_on_timeout:
+            return sc.time - t0
         self.step_physics(max(0, int(math.ceil((close_at - sc.time) / dt - 1e-9))))
         return sc.time - t0
 

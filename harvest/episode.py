@@ -182,6 +182,10 @@ class EpisodeConfig(Checked):
                                                           "over the time left to the cut (0 = the window mean)")
     servo_window_m: float = spec(0.004, non_negative("m"), "servo: cut once the predicted pick point is this close ...")
     servo_hold_max_s: float = spec(0.2, non_negative("s"), "... or this long after the approach path ends")
+    cut_retries: int = spec(1, integer(0, 5), "servo with the cut sensor: when the wait runs out with no stem in the "
+                                              "mouth the blades stay open, the arm backs off and observes and "
+                                              "approaches the target again, at most this many times (0: the blades "
+                                              "close anyway)")
     # The sensed cut (docs/harvest.md "Sensed cut"): the camera is blind for the last 8 cm; the beams see the stem.
     cut_sensor: bool = spec(True, Flag(), "servo: wait at the goal and close the blades when the arm's cut-sensor beams "
                                           "(arm.cut_beam_*) see the stem in the mouth; an arm without beams cuts "
@@ -253,6 +257,7 @@ class TargetResult:
     cut_attempted: bool = False
     cut_error_mm: float = float("nan")
     cut_success: bool = False
+    retries: int = 0  # sensed cuts retried because no stem came into the mouth (cut_retries)
     cut_trigger: str | None = None  # the sensed cut: "beam" (the beams closed the blades), "timeout"; None without
     cycle_time_s: float = float("nan")
     contacts: int = 0
@@ -654,12 +659,15 @@ class Episode:
             frames.append(self.capture())
         return frames
 
-    def attempt(self, cand: Candidate, plan: dict) -> TargetResult:
+    def attempt(self, cand: Candidate, plan: dict, retries: int | None = None,
+                since: tuple[float, int, int] | None = None) -> TargetResult:
+        """Observe, localize, approach and cut one candidate. `retries` (default cut_retries): how many more times
+        a sensed cut that saw no stem in the mouth may back off and try again; `since`: (start time, contact
+        events, contact-log length) of the first try, so a retry's result covers the whole attempt."""
         cfg = self.config
         sc = self.scene
-        t_start = sc.time
-        contacts0 = self.controller.contact_events
-        log0 = len(self.controller.contact_log)
+        retries = cfg.cut_retries if retries is None else retries
+        t_start, contacts0, log0 = since or (sc.time, self.controller.contact_events, len(self.controller.contact_log))
         gate_m = self.reacquire_gate_m()
         servo = cfg.approach == "servo"
         at_precut = self.observe_pose == "precut"
@@ -736,9 +744,12 @@ class Episode:
         if servo:
             self.controller.move_tracking(self._servo_goal(loc, frames, pick), plan["axis"], up=plan["up"],
                                           hold_max_s=cfg.servo_hold_max_s, window_m=cfg.servo_window_m,
-                                          sensor=self.cut_sensor)
+                                          sensor=self.cut_sensor, close_on_timeout=retries == 0)
             pick = self._servo_pick
             res.cut_trigger = self.controller.last_cut_trigger
+            res.retries = cfg.cut_retries - retries
+            if res.cut_trigger == "timeout" and retries > 0:  # no stem came into the mouth: blades still open
+                return self._retry(cand, loc, pick, plan, retries, (t_start, contacts0, log0), stop)
         else:
             self.controller.move_linear(pick, plan["axis"], up=plan["up"])
             self.controller.settle(at_m=pick)
@@ -765,6 +776,23 @@ class Episode:
         self.controller.ignore_geoms[:] = False
         res.cycle_time_s = sc.time - t_start
         return res
+
+    def _retry(self, cand: Candidate, loc: Localization, pick: np.ndarray, plan: dict, retries: int,
+               since: tuple[float, int, int], stop: Callable[[str], TargetResult]) -> TargetResult:
+        """Back off along the approach and attempt the target again from the servo's last estimate."""
+        cfg = self.config
+        self._set_state(State.RETREAT)
+        if cfg.retreat_m > 0:
+            self.controller.move_linear(pick - cfg.retreat_m * plan["axis"], plan["axis"],
+                                        cfg.controller.retreat_speed_m_s, up=plan["up"])
+        self.controller.ignore_geoms[:] = False
+        kp = np.where(np.isfinite(loc.keypoints_world), loc.keypoints_world, cand.keypoints_world)
+        kp[PICK_INDEX] = pick
+        again = dataclasses.replace(cand, keypoints_world=kp)
+        plan = self._plan(again.pick_world, None, first_turn_deg=plan["turn_deg"])
+        if plan is None:
+            return stop("no stem in the cutter's mouth within the wait, and no plan to try again")
+        return self.attempt(again, plan, retries - 1, since)
 
     # ------------------------------------------------------------------ run
     def go_to_station(self, k: int) -> tuple[float, int]:
