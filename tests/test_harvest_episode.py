@@ -117,7 +117,8 @@ def test_default_detector_episode_runs_on_the_shipped_weights(tmp_path):
                           "a tie (target_order cutter: 3 against 4; approach_turns_deg on: the servo more); over the "
                           "development seeds 300-319 at 5 m/s the sensed cut harvests 79.6 % against the open-loop "
                           "cut's 64.4 %, and 88.6 % against 67.1 % on the fresh seeds 700-709 (docs/harvest.md "
-                          "'Sensed cut')", strict=False)
+                          "'Sensed cut'); with the retry of a wait that sees no stem (cut_retries = 1) still no more "
+                          "here, though it lifts the servo from 76.9 % to 93.8 % on seeds 800-809", strict=False)
 def test_servo_cut_harvests_more_than_the_open_loop_cut_at_5_mps(tmp_path):
     """Issue 11: the same CI scene and seed in 5 m/s gusts; the servo observes from the pre-cut pose and keeps
     the wrist camera in the loop, then waits at the predicted pick point and closes the blades when the cut
