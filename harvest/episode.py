@@ -769,23 +769,23 @@ class Episode:
         self.recorder.cut(sc, res)
         if res.cut_success:
             sc.remove_shoot(gi)
-        self._set_state(State.RETREAT)
-        if cfg.retreat_m > 0:
-            self.controller.move_linear(pick - cfg.retreat_m * plan["axis"], plan["axis"],
-                                        cfg.controller.retreat_speed_m_s, up=plan["up"])
-        self.controller.ignore_geoms[:] = False
+        self._retreat(pick, plan)
         res.cycle_time_s = sc.time - t_start
         return res
 
-    def _retry(self, cand: Candidate, loc: Localization, pick: np.ndarray, plan: dict, retries: int,
-               since: tuple[float, int, int], stop: Callable[[str], TargetResult]) -> TargetResult:
-        """Back off along the approach and attempt the target again from the servo's last estimate."""
+    def _retreat(self, pick: np.ndarray, plan: dict) -> None:
+        """Back out `retreat_m` along the plan's approach axis from `pick`; contacts count for every shoot again."""
         cfg = self.config
         self._set_state(State.RETREAT)
         if cfg.retreat_m > 0:
             self.controller.move_linear(pick - cfg.retreat_m * plan["axis"], plan["axis"],
                                         cfg.controller.retreat_speed_m_s, up=plan["up"])
         self.controller.ignore_geoms[:] = False
+
+    def _retry(self, cand: Candidate, loc: Localization, pick: np.ndarray, plan: dict, retries: int,
+               since: tuple[float, int, int], stop: Callable[[str], TargetResult]) -> TargetResult:
+        """Back off along the approach and attempt the target again from the servo's last estimate."""
+        self._retreat(pick, plan)
         kp = np.where(np.isfinite(loc.keypoints_world), loc.keypoints_world, cand.keypoints_world)
         kp[PICK_INDEX] = pick
         again = dataclasses.replace(cand, keypoints_world=kp)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.checks import Checked, Number, fraction, integer, non_negative, spec
+from perception.checks import Checked, Number, declared, fraction, integer, non_negative, spec
 from perception.data import photometric
 from perception.data.geometry import BoxFilter, affine_matrix, flip_sample, mosaic_samples, rotation_about, warp_sample
 from perception.data.occlusion import occlude, random_rects
@@ -114,14 +114,14 @@ def field_set_off() -> dict[str, float]:
 
 def parse_overrides(items: Sequence[str]) -> dict[str, float | int]:
     """'name=value' strings -> AugmentConfig overrides, each value parsed and checked by the field's declaration."""
-    fields = {f.name: f for f in dataclasses.fields(AugmentConfig)}
+    names = [f.name for f in dataclasses.fields(AugmentConfig)]
     out: dict[str, float | int] = {}
     for item in items:
         name, sep, text = item.partition("=")
         name = name.strip()
-        if not sep or name not in fields:
-            raise ConfigError("augment", item, "must be NAME=VALUE with NAME one of " + ", ".join(fields))
-        check = fields[name].metadata["check"]
+        if not sep or name not in names:
+            raise ConfigError("augment", item, "must be NAME=VALUE with NAME one of " + ", ".join(names))
+        check = declared(AugmentConfig, name)[0]
         try:
             value = check.parse(text.strip())
         except argparse.ArgumentTypeError:
