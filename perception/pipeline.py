@@ -615,16 +615,23 @@ class TargetLocalizer:
     def localize(self, rgb: Sequence[np.ndarray], depth_z16: np.ndarray, T_world_camera: np.ndarray,
                  times_s: np.ndarray, contexts: Sequence[Any], predicted_world: np.ndarray,
                  gate_m: float = 0.0) -> Localization:
-        """Localize the target predicted at ``predicted_world`` (3,) in N frames (oldest first)."""
+        """Localize the target predicted at ``predicted_world`` (3,) in N frames (oldest first).
+
+        The first frame whose detections re-acquire the target starts its tracks (a frame where the detector
+        misses it does not lose the window); the frames before it hold no keypoints."""
         cfg = self.config
         n = len(rgb)
-        det = self.reacquire(rgb[0], contexts[0], T_world_camera[0], predicted_world, gate_m)
         k = NUM_KEYPOINTS
-        if det is None:
+        for t0 in range(n):
+            det = self.reacquire(rgb[t0], contexts[t0], T_world_camera[t0], predicted_world, gate_m)
+            if det is not None:
+                break
+        else:
             return Localization.missed(k, n, "gate miss")
         kp0 = det.keypoints_px[None]
         with self.stage("perception"):
-            tracks = frame_keypoints(rgb, kp0, cfg, lambda t: self.detect(rgb[t], contexts[t]))
+            later = frame_keypoints(rgb[t0:], kp0, cfg, lambda t: self.detect(rgb[t0 + t], contexts[t0 + t]))
+            tracks = pad_tracks(later, t0)
         with self.stage("fusion"):
             depth = np.asarray(depth_z16)
             samples = np.where(tracks.valid, sample_frames(depth, tracks.uv_px, self.camera, cfg), np.nan)
@@ -641,6 +648,16 @@ class TargetLocalizer:
                             tracks.consistent[0],
                             fused.depth_m[0], [str(r) for r in fused.rule_used[0]], fused.n_used[0],
                             fused.sigma_m[0], status, reason)
+
+
+def pad_tracks(tracks: TrackResult, frames: int) -> TrackResult:
+    """Tracks (..., N, 2) preceded by `frames` frames without a position (NaN pixels, masks False)."""
+    if frames == 0:
+        return tracks
+    widths = [(0, 0)] * (tracks.valid.ndim - 1) + [(frames, 0)]
+    return TrackResult(np.pad(tracks.uv_px, widths + [(0, 0)], constant_values=np.nan),
+                       np.pad(tracks.valid, widths, constant_values=False),
+                       np.pad(tracks.consistent, widths, constant_values=False))
 
 
 def frame_keypoints(frames_rgb, keypoints0_px: np.ndarray, config: LocalizeConfig, detect_frame) -> TrackResult:

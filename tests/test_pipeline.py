@@ -231,3 +231,50 @@ def test_a_near_surface_in_two_of_ten_frames_does_not_beat_the_stem():
     fused = fuse_window(uv, np.isfinite(uv).all(axis=-1), sample_frames(depth, uv, CAM, cfg), T, t, CAM, cfg)
     assert fused.status[0, PICK_INDEX] == Status.OK and fused.n_used[0, PICK_INDEX] == n - 2
     assert fused.depth_m[0, PICK_INDEX] == pytest.approx(0.35 + cfg.stem_radius_m, abs=1e-3)
+
+
+class _BlindFor:
+    """A detector that reports nothing in the frames whose context index is in `blind`."""
+
+    def __init__(self, detector, blind: set[int]) -> None:
+        self.detector, self.blind = detector, blind
+
+    def detect(self, rgb, context):
+        return [] if context["index"] in self.blind else self.detector.detect(rgb, context)
+
+
+def test_a_target_missed_in_the_first_frames_is_reacquired_in_a_later_one(tmp_path):
+    """Re-acquisition tries each frame of the window in turn: a detector blind in frames 0-1 still localizes the
+    target from frames 2-7 (no keypoints before), and only a window blind throughout is a gate miss."""
+    from harvest.commands.sweep import SeedRecordingSpec, ensure_recordings
+    from perception.localize import make_detector, recording_detector_seed
+    from perception.pipeline import TargetLocalizer
+    from sim.recording import Recording
+
+    n = 8
+    rec = Recording.open(ensure_recordings([3], SeedRecordingSpec(seconds=n / 90.0, wind_speed_mps=3.0),
+                                           tmp_path)[0])
+    camera = CameraModel.from_json(rec.camera)
+    entries = [{**rec.frames[k], "index": k} for k in range(n)]
+    args = ([rec.rgb(k) for k in range(n)], np.stack([rec.depth_z16(k) for k in range(n)]),
+            np.array([e["T_world_camera"] for e in entries]), np.array([e["t"] for e in entries]), entries)
+    seed = recording_detector_seed(0, rec.ground_truth["seed"])
+    full = TargetLocalizer(make_detector("oracle", seed=seed), camera, LocalizeConfig(frames=n), PICK_INDEX)
+    shoots = entries[0]["shoots"]
+    target = next(i for i, s in enumerate(shoots) if np.isfinite(np.array(s["keypoints_world"])[PICK_INDEX]).all()
+                  and np.array(s["visibility"])[PICK_INDEX] > 0)
+    pick0 = np.array(shoots[target]["keypoints_world"])[PICK_INDEX]
+    whole = full.localize(*args, pick0, gate_m=0.02)
+    assert whole.detected and np.isfinite(whole.keypoints_world[PICK_INDEX]).all()
+
+    late = TargetLocalizer(_BlindFor(make_detector("oracle", seed=seed), {0, 1}), camera, LocalizeConfig(frames=n),
+                           PICK_INDEX).localize(*args, pick0, gate_m=0.02)
+    assert late.detected and late.detection.shoot_id == whole.detection.shoot_id
+    assert np.isnan(late.tracks_px[:, :2]).all() and np.isfinite(late.tracks_px[PICK_INDEX, 2:]).all()
+    assert int(late.frames_used[PICK_INDEX]) <= n - 2
+    truth = np.array(entries[-1]["shoots"][target]["keypoints_world"])[PICK_INDEX]
+    assert np.linalg.norm(late.keypoints_world[PICK_INDEX] - truth) < 0.01  # a stem point, within the 10 mm tolerance
+
+    blind = TargetLocalizer(_BlindFor(make_detector("oracle", seed=seed), set(range(n))), camera,
+                            LocalizeConfig(frames=n), PICK_INDEX).localize(*args, pick0, gate_m=0.02)
+    assert not blind.detected and blind.reason == "gate miss"
