@@ -156,29 +156,41 @@ def test_config_checks_name_the_field():
             LocalizeConfig(**kwargs)
 
 
-@pytest.mark.slow
-def test_the_episode_and_the_sweep_give_the_same_fused_point_for_the_same_frames(tmp_path):
-    """The episode's TargetLocalizer and the sweep's per-window path run the one pipeline on one recording."""
+WINDOW = 8  # frames of the recorded window below
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """WINDOW frames of seed 3 at 3 m/s, recorded once for the tests that localize on them."""
     from harvest.commands.sweep import SeedRecordingSpec, ensure_recordings
-    from perception.localize import localize_window, make_detector, recording_detector_seed
-    from perception.pipeline import TargetLocalizer
     from sim.recording import Recording
 
-    n = 8
-    rec = Recording.open(ensure_recordings([3], SeedRecordingSpec(seconds=n / 90.0, wind_speed_mps=3.0),
-                                           tmp_path)[0])
+    spec = SeedRecordingSpec(seconds=WINDOW / 90.0, wind_speed_mps=3.0)
+    return Recording.open(ensure_recordings([3], spec, tmp_path_factory.mktemp("rec"))[0])
+
+
+def _recorded_args(rec, entries: list) -> tuple:
+    """TargetLocalizer.localize's frame arguments (RGB, depth, poses, times, contexts) for the recorded frames."""
+    return ([rec.rgb(k) for k in range(len(entries))], np.stack([rec.depth_z16(k) for k in range(len(entries))]),
+            np.array([e["T_world_camera"] for e in entries]), np.array([e["t"] for e in entries]), entries)
+
+
+@pytest.mark.slow
+def test_the_episode_and_the_sweep_give_the_same_fused_point_for_the_same_frames(recording):
+    """The episode's TargetLocalizer and the sweep's per-window path run the one pipeline on one recording."""
+    from perception.localize import localize_window, make_detector, recording_detector_seed
+    from perception.pipeline import TargetLocalizer
+
+    rec, n = recording, WINDOW
     det = make_detector("oracle", seed=recording_detector_seed(0, rec.ground_truth["seed"]))
     cfg = LocalizeConfig(frames=n)
     swept = localize_window(rec, n - 1, cfg, det)
     camera = CameraModel.from_json(rec.camera)
-    frames = list(range(n))
-    entries = [rec.frames[k] for k in frames]
+    entries = [rec.frames[k] for k in range(n)]
     target = int(np.argmax(swept.has_truth[:, PICK_INDEX] & np.isfinite(swept.estimate_world[:, PICK_INDEX, 0])))
     truth0 = np.array(entries[0]["shoots"][target]["keypoints_world"])
-    loc = TargetLocalizer(det, camera, cfg, PICK_INDEX).localize(
-        [rec.rgb(k) for k in frames], np.stack([rec.depth_z16(k) for k in frames]),
-        np.array([e["T_world_camera"] for e in entries]), np.array([e["t"] for e in entries]), entries,
-        truth0[PICK_INDEX], gate_m=0.02)
+    loc = TargetLocalizer(det, camera, cfg, PICK_INDEX).localize(*_recorded_args(rec, entries), truth0[PICK_INDEX],
+                                                                 gate_m=0.02)
     assert loc.detected and loc.detection.shoot_id == swept.shoot_ids[target]
     assert np.isfinite(loc.keypoints_world[PICK_INDEX]).all()
     np.testing.assert_allclose(loc.keypoints_world, swept.estimate_world[target], atol=1e-12, equal_nan=True)
@@ -243,21 +255,16 @@ class _BlindFor:
         return [] if context["index"] in self.blind else self.detector.detect(rgb, context)
 
 
-def test_a_target_missed_in_the_first_frames_is_reacquired_in_a_later_one(tmp_path):
+def test_a_target_missed_in_the_first_frames_is_reacquired_in_a_later_one(recording):
     """Re-acquisition tries each frame of the window in turn: a detector blind in frames 0-1 still localizes the
     target from frames 2-7 (no keypoints before), and only a window blind throughout is a gate miss."""
-    from harvest.commands.sweep import SeedRecordingSpec, ensure_recordings
     from perception.localize import make_detector, recording_detector_seed
     from perception.pipeline import TargetLocalizer
-    from sim.recording import Recording
 
-    n = 8
-    rec = Recording.open(ensure_recordings([3], SeedRecordingSpec(seconds=n / 90.0, wind_speed_mps=3.0),
-                                           tmp_path)[0])
+    rec, n = recording, WINDOW
     camera = CameraModel.from_json(rec.camera)
     entries = [{**rec.frames[k], "index": k} for k in range(n)]
-    args = ([rec.rgb(k) for k in range(n)], np.stack([rec.depth_z16(k) for k in range(n)]),
-            np.array([e["T_world_camera"] for e in entries]), np.array([e["t"] for e in entries]), entries)
+    args = _recorded_args(rec, entries)
     seed = recording_detector_seed(0, rec.ground_truth["seed"])
     full = TargetLocalizer(make_detector("oracle", seed=seed), camera, LocalizeConfig(frames=n), PICK_INDEX)
     shoots = entries[0]["shoots"]
