@@ -2,7 +2,8 @@
 
 Part 1 times full training steps (forward, float32 loss, backward, SGD step) on the same augmented
 batches, alternating fp32 and bf16 rounds so that both see the same machine load; the data pipeline
-(augmentation of cached images) is timed separately. A table then counts, for the earlier data
+(augmentation of cached images) is timed separately, then training steps fed in line against fed by the
+background prefetch thread (`teasim train --prefetch`). A table then counts, for the earlier data
 pipeline and the reference's, the labelled shoots per augmented training image and the share of them
 that have no candidate anchor (the assigner never learns those). Part 2 (--epochs > 0) trains the same recipe twice
 from the same seed, once per precision, and validates both on the same split. Without --data a small
@@ -81,6 +82,48 @@ def step_rates(args: argparse.Namespace, data: Path) -> None:
         print(f"{label:<22} {s:>8.3f} {rate[bf16]:>8.1f}")
     print(f"  bf16 / fp32 step time = {rate[False] / rate[True]:.3f} (speed-up {rate[True] / rate[False]:.2f}x)")
     print(f"data pipeline (mosaic, affine, flip, HSV, field set, letterbox): {n_images / data_s:.1f} img/s")
+
+
+def prefetch_rates(args: argparse.Namespace, data: Path) -> None:
+    """Images per second of training steps fed in line against fed by the background prefetch thread (the same
+    augmented batches either way), alternating rounds, float32."""
+    from perception.data.augment import AugmentConfig
+    from perception.model import Loss, build_model
+    from perception.train.dataset import PoseDataset
+    from perception.train.prefetch import prefetched
+    from perception.train.trainer import forward_loss, parameter_groups
+
+    ds = PoseDataset(data, "train", args.imgsz, augment=AugmentConfig(), limit=args.batch * args.steps, square=True)
+    torch.manual_seed(0)
+    model = build_model(args.model).train()
+    opt = torch.optim.SGD(parameter_groups(model, 5e-4), lr=0.01, momentum=0.937, nesterov=True)
+    loss_fn = Loss(model)
+
+    def one_round(depth: int, k: int) -> tuple[float, int]:
+        t0 = time.perf_counter()
+        n = 0
+        for images, targets, _ in prefetched(ds.batches(args.batch, np.random.default_rng(k)), depth):
+            loss, _ = forward_loss(model, loss_fn, images, targets)
+            loss.backward()
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+            n += len(targets)
+        return time.perf_counter() - t0, n
+
+    one_round(0, 0)  # warm-up
+    times: dict[int, list[float]] = {0: [], 2: []}
+    n_images = 0
+    for k in range(args.rounds):
+        for depth in (0, 2):
+            dt, n_images = one_round(depth, k + 1)
+            times[depth].append(dt)
+    rate = {d: n_images / statistics.median(t) for d, t in times.items()}
+    print(f"\ntraining steps with augmentation, float32, {torch.get_num_threads()} torch thread(s), {n_images} images "
+          f"x {args.rounds} alternating rounds")
+    print(f"{'batches':<34} {'img/s':>8}")
+    print(f"{'augmented in line (prefetch 0)':<34} {rate[0]:>8.2f}")
+    print(f"{'augmented ahead in a thread (2)':<34} {rate[2]:>8.2f}")
+    print(f"  prefetch speed-up {rate[2] / rate[0]:.2f}x")
 
 
 def pipeline_stats(args: argparse.Namespace, data: Path) -> None:
@@ -167,6 +210,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data or render_small(Path(tmp) / "ds", 64, 0, (0.75, 0.25, 0.0))
         step_rates(args, data)
+        prefetch_rates(args, data)
         if args.pipeline_images > 0:
             pipeline_stats(args, data)
         if args.epochs > 0:

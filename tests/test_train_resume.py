@@ -72,3 +72,17 @@ def test_parameter_groups_and_schedule() -> None:
     n = sum(p.numel() for g in (biases, weights, norms) for p in g["params"])
     assert n == sum(p.numel() for p in model.parameters() if p.requires_grad)
     assert lr_factor(0, 10, 0.01) == 1.0 and lr_factor(10, 10, 0.01) == pytest.approx(0.01)
+
+
+def test_prefetched_batches_train_the_same_weights(tiny_data: Path, tmp_path: Path) -> None:
+    """Batches augmented ahead in a background thread are the in-line ones: the same weights to the last bit."""
+    from perception.train.trainer import train
+
+    train(_config(tiny_data, tmp_path / "inline", prefetch=0), progress=False)
+    train(_config(tiny_data, tmp_path / "ahead", prefetch=3), progress=False)
+    a = torch.load(tmp_path / "inline" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "ahead" / "last.pt", weights_only=True)
+    assert a["config"]["prefetch"] == 0 and b["config"]["prefetch"] == 3
+    for key in ("model", "ema"):
+        for name, value in a[key].items():
+            assert torch.equal(value, b[key][name]), (key, name)

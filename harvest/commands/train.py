@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "and schedule)")
     p.add_argument("--lr0", **flag(TrainConfig, "lr0"))
     p.add_argument("--device", default="cpu", help="cpu or cuda")
-    for name in ("seed", "nbs", "warmup_epochs", "limit", "close_mosaic", "val_period", "threads"):
+    for name in ("seed", "nbs", "warmup_epochs", "limit", "close_mosaic", "val_period", "threads", "prefetch"):
         p.add_argument(f"--{name.replace('_', '-')}", **flag(TrainConfig, name))
     p.add_argument("--export", type=Path, default=None, help="also write best.pt here as shipped weights")
     p.add_argument("--rect", action="store_true",
@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     from sim.errors import ConfigError
 
     if args.resume:
-        config = TrainConfig(data="", out=str(args.out), device=args.device, threads=args.threads)
+        config = TrainConfig(data="", out=str(args.out), device=args.device, threads=args.threads,
+                             prefetch=args.prefetch)
     else:
         if args.data is None:
             raise ConfigError("--data", None, "is required unless --resume")
@@ -75,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
                              init=str(args.init) if args.init else None, lr0=args.lr0, batch=args.batch,
                              out=str(args.out), device=args.device, seed=args.seed, nbs=args.nbs,
                              close_mosaic=args.close_mosaic, val_period=args.val_period, threads=args.threads,
+                             prefetch=args.prefetch,
                              warmup_epochs=args.warmup_epochs, limit=args.limit, square=not args.rect,
                              small_box_px=args.small_box_px, bf16=BF16[args.bf16],
                              augment=augment_overrides(args))

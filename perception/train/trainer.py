@@ -15,6 +15,8 @@
   twice that size, and the assigner's small-box rule (`small_box_px` 16); `square=False`,
   `augment={"mosaic_canvas_scale": 1.0}` and `small_box_px=0` give the earlier pipeline back.
 * Mosaic off for the last `close_mosaic` epochs.
+* The next batches are augmented in a background thread while the model steps (`prefetch`, 2 ahead; the
+  same batches as in line, `perception.train.prefetch`).
 * Seeded: the data order and augmentation of epoch e come from a generator keyed to (seed, e), so a
   resumed run repeats exactly what an uninterrupted one does.
 * After every epoch: validation on the val split, a row of results.csv, results.png, last.pt and
@@ -28,6 +30,7 @@ import dataclasses
 import json
 import math
 import time
+from collections.abc import Iterator
 from copy import deepcopy
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +49,7 @@ from perception.model.build import parse_name
 from perception.model.loss import SMALL_BOX_PX
 from perception.train.dataset import PoseDataset
 from perception.train.metrics import METRIC_KEYS, fitness
+from perception.train.prefetch import Prefetcher, prefetched
 from perception.train.validate import evaluate
 from perception.train.weights import (
     load_state,
@@ -87,6 +91,8 @@ class TrainConfig(Checked):
     val_period: int = spec(1, integer(1), "validate every N epochs (and at the end)")
     limit: int | None = spec(None, Maybe(integer(1)), "use only the first N images of each split (tests)")
     threads: int | None = spec(None, Maybe(integer(1, 1024)), "torch CPU threads")
+    prefetch: int = spec(2, integer(0, 64), "training batches augmented ahead in a background thread (0: in line; "
+                                            "the batches are the same either way)")
     stop_after: int | None = spec(None, Maybe(integer(1)), "end this call after N epochs (an interruption; tests)")
     augment: dict = field(default_factory=dict)  # AugmentConfig overrides
     square: bool = spec(True, Flag(), "imgsz x imgsz training inputs (False: the validation's rect shape)")
@@ -240,7 +246,8 @@ class Trainer:
                 raise DatasetError(f"{last}: nothing to resume")
             ckpt = read_checkpoint(last)
             saved = {**ckpt["config"], "device": config.device, "stop_after": config.stop_after,
-                     "threads": config.threads, "out": config.out}  # the run folder may have been moved
+                     "threads": config.threads, "prefetch": config.prefetch,
+                     "out": config.out}  # the run folder may have been moved
             try:
                 config = TrainConfig(**saved)
             except TypeError as exc:  # a checkpoint written by another teasim version
@@ -299,7 +306,16 @@ class Trainer:
         rng = np.random.default_rng(np.random.SeedSequence([c.seed, epoch]))
         torch.manual_seed(c.seed * 100003 + epoch)
         aug = self.aug_last if epoch >= c.epochs - c.close_mosaic else self.aug
-        batches = self.train_set.batches(c.batch, rng, shuffle=True, augment=aug)
+        source = prefetched(self.train_set.batches(c.batch, rng, shuffle=True, augment=aug), c.prefetch)
+        try:
+            return self._train_batches(source, epoch, progress)
+        finally:
+            if isinstance(source, Prefetcher):
+                source.close()
+
+    def _train_batches(self, batches: Iterator, epoch: int, progress: bool) -> np.ndarray:
+        """The optimiser steps of one epoch over `batches`; returns the mean of the five loss items."""
+        c = self.config
         if progress:
             from tqdm import tqdm
 
