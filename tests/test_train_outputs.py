@@ -71,6 +71,25 @@ def test_ablate_refuses_an_earlier_ablation_and_resumes_only_with_the_same_setti
     assert "epochs" in capsys.readouterr().err
 
 
+def test_ablate_trains_every_model_with_the_recipe_flags(tiny_data, tmp_path, capsys):
+    """--no-field-aug and --small-box-px reach each model's saved training config, the table's header and the
+    settings a resume is checked against."""
+    import json
+
+    out = tmp_path / "abl"
+    argv = ["ablate", "--data", str(tiny_data), "--models", "yolo11n-pose", "--epochs", "1", "--imgsz", "128",
+            "--batch", "1", "--nbs", "2", "--close-mosaic", "1", "--split", "val", "--threads", "1", "--out", str(out),
+            "--no-field-aug", "--small-box-px", "0"]
+    assert main(argv) == 0
+    saved = json.loads((out / "yolo11n-pose" / "config.json").read_text())
+    assert saved["small_box_px"] == 0.0
+    assert saved["augment"]["fog_probability"] == 0.0 and saved["augment"]["rotation_probability"] == 0.0
+    assert "the paper's field set off, small-box rule 0 px" in (out / "ablation.md").read_text()
+    assert main([*argv[:-3], "--resume"]) == 2  # started with the field set off and the rule at 0
+    err = capsys.readouterr().err
+    assert "no_field_aug" in err and "small_box_px" in err
+
+
 def test_augment_flags_reach_the_saved_config_and_bad_ones_are_refused_before_training(tiny_data, tmp_path, capsys):
     import json
 

@@ -11,6 +11,10 @@ import json
 import time
 from pathlib import Path
 
+from perception.checks import flag
+from perception.model.loss import SMALL_BOX_PX
+from perception.train.trainer import TrainConfig
+
 # From the paper's abstract (Front. Plant Sci. 16:1697209): the only figures we have.
 PAPER = {
     "yolo11n-pose": {"params": 2_696_611, "GFLOPs": 6.7},
@@ -34,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--warmup-epochs", type=float, default=3.0)
     p.add_argument("--limit", type=int, default=None, help="use only the first N images of the train and val splits")
+    p.add_argument("--no-field-aug", action="store_true",
+                   help="the paper's field augmentations off for every model (as `teasim train --no-field-aug`)")
+    p.add_argument("--small-box-px", **flag(TrainConfig, "small_box_px"))
     p.add_argument("--split", default="test", help="split to report (default test)")
     p.add_argument("--test-data", type=Path, default=None, help="dataset holding --split (default --data)")
     p.add_argument("--models", nargs="+", default=None, help="subset of the 8 names (default all)")
@@ -49,7 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 SETTINGS = ("data", "epochs", "imgsz", "batch", "nbs", "close_mosaic", "seed", "warmup_epochs", "limit", "split",
-            "test_data", "models")
+            "test_data", "models", "no_field_aug", "small_box_px")
+# settings added later: what an ablation started before them ran with
+LATER_DEFAULTS = {"no_field_aug": False, "small_box_px": SMALL_BOX_PX}
 OUTPUTS = ("ablation.json", "ablation.md", "settings.json")
 
 
@@ -90,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         if not saved.is_file():
             raise ConfigError("--resume", str(args.out), "holds no earlier ablation (settings.json) to continue")
         earlier = json.loads(saved.read_text())
-        changed = sorted(k for k in settings if earlier.get(k) != settings[k])
+        changed = sorted(k for k in settings if earlier.get(k, LATER_DEFAULTS.get(k)) != settings[k])
         if changed:
             raise ConfigError("--resume", str(args.out), f"was started with other settings ({', '.join(changed)}); "
                                                          "use the same flags, or a new --out")
@@ -107,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
 def _ablate(args: argparse.Namespace, names: list[str], out: Path) -> int:
     """Train each model (resuming finished or interrupted runs in `out`), validate, write the table."""
     from perception.data.atomic import write_bytes_atomic
+    from perception.data.augment import field_set_off
     from perception.train.trainer import TrainConfig, train
     from perception.train.validate import validate
 
@@ -116,7 +126,8 @@ def _ablate(args: argparse.Namespace, names: list[str], out: Path) -> int:
         config = TrainConfig(data=str(args.data), model=name, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
                              out=str(run_dir), device=args.device, seed=args.seed, nbs=args.nbs,
                              close_mosaic=args.close_mosaic, val_period=max(1, args.epochs), threads=args.threads,
-                             warmup_epochs=args.warmup_epochs, limit=args.limit)
+                             warmup_epochs=args.warmup_epochs, limit=args.limit, small_box_px=args.small_box_px,
+                             augment=field_set_off() if args.no_field_aug else {})
         t = time.perf_counter()
         done = (run_dir / "best.pt").exists() and (run_dir / "results.csv").exists() and \
             len((run_dir / "results.csv").read_text().splitlines()) > args.epochs
@@ -131,8 +142,9 @@ def _ablate(args: argparse.Namespace, names: list[str], out: Path) -> int:
         write_bytes_atomic(out / "ablation.json", (json.dumps(results, indent=1) + "\n").encode())
         print(f"{name}: mAP50(B) {report['mAP50(B)']:.3f} mAP50(K) {report['mAP50(K)']:.3f}", flush=True)
     limit = f", first {args.limit} train images" if args.limit else ""
+    recipe = ("the paper's field set off, " if args.no_field_aug else "") + f"small-box rule {args.small_box_px:g} px"
     header = (f"Ablation on simulated data: {args.epochs} epochs at {args.imgsz} px{limit}, batch {args.batch}, nbs {args.nbs}, "
-              f"seed {args.seed}, data {args.data}, reported on {args.test_data or args.data}:{args.split}. "
+              f"{recipe}, seed {args.seed}, data {args.data}, reported on {args.test_data or args.data}:{args.split}. "
               f"Metrics in %.")
     write_bytes_atomic(out / "ablation.md", table(results, header).encode())
     print(table(results, header))
