@@ -118,6 +118,11 @@ class EpisodeConfig(Checked):
                              "ECS-Tea's second stage: a pick-refiner weights file (teasim refiner) that re-places the "
                              "pick point and stem nodes from a full-resolution crop of each detection (default: the "
                              "shipped assets/weights/pick-refiner.pt; \"\": off; the oracle ignores it)")
+    detector_reference_m: float = spec(0.0, Number(0.0, 10.0, unit="m"),
+                                       "ECS-Tea: a target expected nearer than this is detected in its frame shrunk "
+                                       "by depth / this (the shoot at the size it has from this distance); 0: off")
+    detector_refine_full_res: bool = spec(True, Flag(), "... with the pick refiner on the full-resolution frame "
+                                                        "(false: on the shrunk one)")
     oracle_pixel_noise_px: float = spec(1.0, non_negative("px", 100.0), "oracle keypoint noise std")
     oracle_miss_rate: float = spec(0.0, fraction(), "oracle: probability a detectable shoot is missed")
     localization: LocalizeConfig = field(default_factory=LocalizeConfig)
@@ -384,7 +389,8 @@ class Episode:
         self.camera = CameraModel.from_json(sc.intrinsics.to_json(cfg.scene.camera))
         detector = build_detector(self.detector_name, cfg.scene.seed, cfg.oracle_pixel_noise_px,
                                   cfg.oracle_miss_rate, truth=frame_truth,  # the oracle's ground-truth stream
-                                  refiner=self.refiner)
+                                  refiner=self.refiner, reference_depth_m=cfg.detector_reference_m,
+                                  refine_full_res=cfg.detector_refine_full_res)
         self.rs_filter = None
         if cfg.localization.rule == "rs-temporal":
             from perception.rs_temporal import RsTemporalFilter
@@ -589,7 +595,9 @@ class Episode:
         return self.localizer.localize(
             [f.rgb for f in frames], np.stack([f.depth_z16 for f in frames]),
             np.stack([f.T_world_camera for f in frames]), np.array([f.t for f in frames]),
-            [self.context(f, first + i) for i, f in enumerate(frames)], predicted_world, gate_m)
+            [{**self.context(f, first + i), "target_depth_m": float((predicted_world - f.T_world_camera[:3, 3])
+                                                                    @ f.T_world_camera[:3, 2])}
+             for i, f in enumerate(frames)], predicted_world, gate_m)
 
     def _servo_goal(self, loc: Localization, frames: list[Frame], pick: np.ndarray) -> Callable[[float | None],
                                                                                               np.ndarray]:

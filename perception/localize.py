@@ -55,11 +55,13 @@ MATCH_GATE_PX = 20.0  # farthest mean keypoint distance at which a detection is 
 
 def make_detector(name: str = "oracle", *, pixel_noise_px: float = 1.0, miss_rate: float = 0.0,
                   seed: int = 0, weights: str | Path | None = None, truth: GroundTruth | None = None,
-                  refiner: str | Path | None = None) -> Detector:
+                  refiner: str | Path | None = None, reference_depth_m: float = 0.0,
+                  refine_full_res: bool = True) -> Detector:
     """A detector by name (``DETECTORS``): ``oracle`` = ground truth (the ``truth`` stream, or the frames'
     ground_truth.json entries) + Gaussian pixel noise and misses; ``ecs-tea`` = the trained model of
     ``weights`` (default: the shipped assets/weights/ecs-tea.pt), which never sees ground truth, with the optional
-    second stage ``refiner`` (pick-refiner weights, perception.refiner) re-placing its pick point and stem nodes."""
+    second stage ``refiner`` (pick-refiner weights, perception.refiner) re-placing its pick point and stem nodes, and
+    ``reference_depth_m`` (EcsTeaDetector: frames of nearer targets shrunk to that distance's scale)."""
     if refiner is not None and name != "ecs-tea":
         raise LocalizeError("refiner", str(refiner), f"refines the ECS-Tea detector's keypoints, not {name!r}'s")
     if name == "oracle":
@@ -71,7 +73,8 @@ def make_detector(name: str = "oracle", *, pixel_noise_px: float = 1.0, miss_rat
         path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
         if not path.is_file():
             raise LocalizeError("weights", str(path), "no such file: ECS-Tea needs trained weights")
-        return EcsTeaDetector(path, refiner=refiner)
+        return EcsTeaDetector(path, refiner=refiner, reference_depth_m=reference_depth_m,
+                              refine_full_res=refine_full_res)
     raise LocalizeError("detector", name, f"unknown detector; choose from {' '.join(DETECTORS)}")
 
 
