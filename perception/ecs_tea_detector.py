@@ -8,12 +8,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 import assets
 from perception.detector import Detection, Detector, DetectorError
+
+if TYPE_CHECKING:
+    from perception.train.predict import Prediction
 
 DEFAULT_WEIGHTS = assets.path("weights/ecs-tea.pt")  # installed with the package (wheel or editable)
 # its second stage (perception.refiner), found the same way; here so that naming it never imports torch
@@ -55,7 +58,7 @@ class EcsTeaDetector(Detector):
             return 1.0
         return min(1.0, float(depth) / self.reference_depth_m)
 
-    def _predict_shrunk(self, rgb: np.ndarray, scale: float):
+    def _predict_shrunk(self, rgb: np.ndarray, scale: float) -> Prediction:
         """The prediction on `rgb` shrunk by `scale` into a grey (114) canvas of its size, in `rgb`'s pixels."""
         import cv2
 
