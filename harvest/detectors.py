@@ -37,5 +37,4 @@ def build_detector(name: str, seed: int, pixel_noise_px: float = 1.0, miss_rate:
     """A ready detector for a resolved name (the oracle with the ground-truth stream `truth`; ECS-Tea with the
     optional pick-refiner second stage `refiner`, a weights file)."""
     return make_detector(name, pixel_noise_px=pixel_noise_px, miss_rate=miss_rate, seed=seed, truth=truth,
-                         refiner=refiner, **({"reference_depth_m": reference_depth_m, "refine_full_res": refine_full_res}
-                                             if name == "ecs-tea" else {}))
+                         refiner=refiner, reference_depth_m=reference_depth_m, refine_full_res=refine_full_res)

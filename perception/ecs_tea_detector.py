@@ -67,13 +67,7 @@ class EcsTeaDetector(Detector):
         ox, oy = (W - w) // 2, (H - h) // 2
         canvas = np.full_like(rgb, 114)
         canvas[oy:oy + h, ox:ox + w] = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
-        refiner = self.predictor.refiner
-        if self.refine_full_res:
-            self.predictor.refiner = None
-        try:
-            pred = self.predictor(canvas)
-        finally:
-            self.predictor.refiner = refiner
+        pred = self.predictor(canvas, refine=not self.refine_full_res)
         sx, sy = W / w, H / h  # canvas pixel centre u -> original (u - ox + 0.5) * sx - 0.5
         kp = pred.keypoints.copy()
         kp[..., 0] = (kp[..., 0] - ox + 0.5) * sx - 0.5
@@ -81,8 +75,8 @@ class EcsTeaDetector(Detector):
         boxes = pred.boxes.copy()
         boxes[:, [0, 2]] = (boxes[:, [0, 2]] - ox) * sx
         boxes[:, [1, 3]] = (boxes[:, [1, 3]] - oy) * sy
-        if self.refine_full_res and refiner is not None and len(kp):
-            kp = refiner.refine(rgb, kp).astype(kp.dtype)
+        if self.refine_full_res and self.predictor.refiner is not None and len(kp):
+            kp = self.predictor.refiner.refine(rgb, kp).astype(kp.dtype)
         pred.keypoints, pred.boxes = kp, boxes
         return pred
 

@@ -20,7 +20,7 @@ class BrightSpot:
     def __init__(self) -> None:
         self.seen: list[np.ndarray] = []
 
-    def __call__(self, rgb: np.ndarray) -> Prediction:
+    def __call__(self, rgb: np.ndarray, refine: bool = True) -> Prediction:
         self.seen.append(rgb)
         w = (rgb[..., 0].astype(float) > 200) * rgb[..., 0].astype(float)
         ys, xs = np.indices(w.shape)

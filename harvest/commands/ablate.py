@@ -117,7 +117,7 @@ def _ablate(args: argparse.Namespace, names: list[str], out: Path) -> int:
     """Train each model (resuming finished or interrupted runs in `out`), validate, write the table."""
     from perception.data.atomic import write_bytes_atomic
     from perception.data.augment import field_set_off
-    from perception.train.trainer import TrainConfig, train
+    from perception.train.trainer import train
     from perception.train.validate import validate
 
     results = {}

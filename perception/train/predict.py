@@ -69,20 +69,21 @@ class Predictor:
         self.conf, self.iou, self.max_det = conf, iou, max_det
 
     @torch.no_grad()
-    def predict(self, images: list[np.ndarray]) -> list[Prediction]:
-        """Predictions for RGB uint8 images (each prepared on its own, then batched by shape)."""
+    def predict(self, images: list[np.ndarray], refine: bool = True) -> list[Prediction]:
+        """Predictions for RGB uint8 images (each prepared on its own, then batched by shape); `refine` False skips
+        the second stage (a caller that refines on other pixels)."""
         out = []
         for rgb in images:
             img, lb = prepare_image(rgb, self.imgsz)
             pred = self.model(to_tensor([img]).to(self.device))
             p = as_prediction(postprocess(pred, [lb], self.conf, self.iou, self.max_det)[0])
-            if self.refiner is not None and len(p):
+            if refine and self.refiner is not None and len(p):
                 p.keypoints = self.refiner.refine(rgb, p.keypoints).astype(p.keypoints.dtype)
             out.append(p)
         return out
 
-    def __call__(self, rgb: np.ndarray) -> Prediction:
-        return self.predict([rgb])[0]
+    def __call__(self, rgb: np.ndarray, refine: bool = True) -> Prediction:
+        return self.predict([rgb], refine)[0]
 
 
 def draw_prediction(rgb: np.ndarray, pred: Prediction, kpt_thres: float = 0.5) -> np.ndarray:
