@@ -84,8 +84,12 @@ from sim.keypoints import PICK_INDEX
 from sim.rotations import axis_rotation
 from sim.scene import Frame, Scene, SceneConfig
 
+# Three rows 0.27 m apart: at 0.55 m a view spans about 0.42 m in height, so the rows overlap by more than a shoot
+# and a shoot cut off at one view's edge is whole in the next, up to the canopy's top shoots (the previous two rows,
+# 1.55 and 1.95 m, overlapped by 2 cm: docs/harvest.md "Survey views that overlap").
 DEFAULT_SURVEY_POINTS_M: tuple[tuple[float, float, float], ...] = (
-    (0.65, -0.22, 1.55), (0.65, 0.22, 1.55), (0.65, 0.22, 1.95), (0.65, -0.22, 1.95))
+    (0.65, -0.22, 1.58), (0.65, 0.22, 1.58), (0.65, 0.22, 1.85), (0.65, -0.22, 1.85), (0.65, -0.22, 2.12),
+    (0.65, 0.22, 2.12))
 
 
 APPROACHES: tuple[str, ...] = ("open-loop", "servo")
@@ -271,6 +275,9 @@ class TargetResult:
     note: str = ""
     tree: int | None = None  # the tree the true shoot grows on (scene.shoot_tree; None when no true shoot matched)
     station: int = 0  # the row station (= tree index) the arm's base stood at for this attempt
+    survey_score: float = float("nan")  # the detector's score of the survey candidate
+    observe_scores: list[float] = field(default_factory=list)  # per observed frame: the score of the detection on
+    # the target's tracked pick point (NaN: none there)
 
 
 @dataclass
@@ -599,6 +606,23 @@ class Episode:
                                                                     @ f.T_world_camera[:3, 2])}
              for i, f in enumerate(frames)], predicted_world, gate_m)
 
+    def _observe_scores(self, loc: Localization, frames: list[Frame], gate_px: float = 8.0) -> list[float]:
+        """Per observed frame, the score of the detection whose pick keypoint lies within `gate_px` of the target's
+        tracked pick pixel (NaN where the track or such a detection is missing): how sure the detector is of the
+        target from the observation pose (the localizer's kept detections: the detector is not run again)."""
+        first = self.frame_index - len(frames) + 1
+        out = []
+        for i in range(len(frames)):
+            uv = loc.tracks_px[PICK_INDEX, i] if loc.detected else np.full(2, np.nan)
+            best = float("nan")
+            if np.isfinite(uv).all():
+                for d in self.localizer.cached(first + i) or []:
+                    kp = d.keypoints_px[PICK_INDEX]
+                    if np.isfinite(kp).all() and np.linalg.norm(kp - uv) <= gate_px and not best >= d.score:
+                        best = float(d.score)
+            out.append(best)
+        return out
+
     def _servo_goal(self, loc: Localization, frames: list[Frame], pick: np.ndarray) -> Callable[[float | None],
                                                                                               np.ndarray]:
         """The goal the servoed approach asks every control tick with the time left on its path: while the pick
@@ -707,12 +731,14 @@ class Episode:
                            keypoint_error_mm=err, pick_error_mm=float(err[PICK_INDEX]), rule_used=loc.rule_used,
                            frames_used=[int(x) for x in loc.frames_used], sigma_m=[float(x) for x in loc.sigma_m],
                            reported=loc.status != Status.NOT_REPORTED,
-                           tree=int(sc.shoot_tree[gi]) if gi is not None else None, station=self.station)
+                           tree=int(sc.shoot_tree[gi]) if gi is not None else None, station=self.station,
+                           survey_score=cand.score, observe_scores=self._observe_scores(loc, frames))
         self.recorder.localization(loc, gt, frames)
         pick = loc.keypoints_world[PICK_INDEX]
 
         def stop(note: str) -> TargetResult:
-            res.note = note if gi is not None or not loc.detected else f"{note}; not a shoot"
+            # a candidate no true shoot is near (survey point, else fused point) was a false detection
+            res.note = note if gi is not None else f"{note}; not a shoot"
             res.cycle_time_s = sc.time - t_start
             self.controller.ignore_geoms[:] = False
             return res

@@ -601,6 +601,10 @@ class TargetLocalizer:
             self._cache[key] = out
         return out
 
+    def cached(self, index: Any) -> list[Detection] | None:
+        """The detections of the frame with context ``index`` if they are still kept (never runs the detector)."""
+        return self._cache.get(index)
+
     def reacquire(self, rgb: np.ndarray, context, T_world_camera: np.ndarray, predicted_world: np.ndarray,
                   gate_m: float) -> Detection | None:
         """A fresh detection of the target near its predicted world position (gate in metres at its depth)."""

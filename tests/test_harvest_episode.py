@@ -108,21 +108,28 @@ def test_default_detector_episode_runs_on_the_shipped_weights(tmp_path):
     r = load(tmp_path)
     assert r["config"]["detector"] == "ecs-tea"
     assert r["targets"] and r["metrics"]["detection_rate"] > 0
+    cfg = r["config"]
     for t in r["targets"]:
         assert t["shoot_id"] is None or np.isfinite(np.array(t["keypoints_gt_world_m"], float)).all()
+        if t["note"] == "missed in the survey":
+            continue
+        # the candidate's survey score passed the threshold; one observation score per frame, a detector score
+        assert t["scores"]["survey"] >= cfg["min_score"]
+        obs = t["scores"]["observe"]
+        assert len(obs) == cfg["localization"]["frames"]
+        assert all(x is None or 0.0 < x <= 1.0 for x in obs)
+        if t["detected"]:  # the detection that re-acquired the target sits on its tracked pick point
+            assert any(x is not None for x in obs)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 11: on this seed the servo with the cut sensor harvests 3 of 4 like the open-loop cut, "
-                          "a tie (target_order cutter: 3 against 4; approach_turns_deg on: the servo more); over the "
-                          "development seeds 300-319 at 5 m/s the sensed cut harvests 79.6 % against the open-loop "
-                          "cut's 64.4 %, and 88.6 % against 67.1 % on the fresh seeds 700-709 (docs/harvest.md "
-                          "'Sensed cut'); with the retry of a wait that sees no stem (cut_retries = 1) still no more "
-                          "here, though it lifts the servo from 76.9 % to 93.8 % on seeds 800-809", strict=False)
 def test_servo_cut_harvests_more_than_the_open_loop_cut_at_5_mps(tmp_path):
     """Issue 11: the same CI scene and seed in 5 m/s gusts; the servo observes from the pre-cut pose and keeps
     the wrist camera in the loop, then waits at the predicted pick point and closes the blades when the cut
-    sensor's beams see the stem in the mouth (the camera is blind for the last 8 cm)."""
+    sensor's beams see the stem in the mouth (the camera is blind for the last 8 cm). With the six-view survey
+    (session 12) the servo harvests 4 of 4 here and the open-loop cut 3 of 4 (shoot 1 missed by 24.7 mm; the servo
+    cut it 8.4 mm off); with the previous four views both took 3 of 4 and this test was an expected failure. Over
+    seeds the sensed cut's gain is larger: 88.6 % against 67.1 % at 5 m/s on seeds 700-709 (docs/harvest.md)."""
     base = ["episode", "--config", str(CI), "--seed", "0", "--wind-speed", "5", "--detector", "oracle",
             "--targets", "4", "--no-rrd"]
     harvested = {}
