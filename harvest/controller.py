@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harvest.timing import StageTimer
-from perception.checks import Checked, Number, integer, non_negative, positive, spec
+from perception.checks import Checked, Flag, Number, integer, non_negative, positive, spec
 from perception.errors import ConfigError
 from sim.ik import ArmIK
 
@@ -51,6 +51,11 @@ class ControllerConfig(Checked):
     approach_speed_m_s: float = spec(0.5, positive("m/s", 2.0), "peak cutter speed along an approach (UR5e tool: 1 m/s)")
     retreat_speed_m_s: float = spec(1.0, positive("m/s", 2.0), "peak cutter speed backing out after a cut")
     ik_iters_per_tick: int = spec(3, integer(1, 100), "IK iterations per control tick (servo)")
+    # on since session 12: the servo's online IK chattered between postures during the sensed cut's wait
+    # (docs/harvest.md "Joint commands within the joints' speed")
+    command_speed_limit: bool = spec(True, Flag(), "Cartesian moves (approach, servo, retreat): each tick's joint "
+                                                   "command moves at most max_joint_speed_rad_s / control_hz from "
+                                                   "the last (the IK's own steps may jump further)")
     joint_feedback_gain: float = spec(2.0, Number(0.0, 10.0), "outer loop on the measured joints: the servo setpoint "
                                       "is the command plus this times (command - measured); 0 = setpoint = command")
     settle_speed_rad_s: float = spec(0.02, positive("rad/s"), "settled: every joint slower than this ...")
@@ -241,6 +246,14 @@ class ArmController:
                     return True
         return False
 
+    def _limited(self, q_prev: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """q, moved at most one tick of max_joint_speed_rad_s from q_prev per joint (with command_speed_limit)."""
+        cfg = self.config
+        if not cfg.command_speed_limit:
+            return q
+        step = cfg.max_joint_speed_rad_s / cfg.control_hz
+        return q_prev + np.clip(q - q_prev, -step, step)
+
     def _command(self, q_target: np.ndarray, qdot_target: np.ndarray | None = None) -> None:
         """Write the servo setpoints for a joint target (and its velocity, fed forward)."""
         self.q_cmd = np.asarray(q_target, float).copy()
@@ -303,8 +316,8 @@ class ArmController:
         for k in range(1, n + 1):
             q_prev = q
             with self.timer.stage("ik"):
-                q = self.ik.iterate(q, approach_point(p0, p_goal, axis, min_jerk(k / n)), axis, self.ik.cutter_site,
-                                    cfg.ik_iters_per_tick, up=up)
+                q = self._limited(q_prev, self.ik.iterate(q, approach_point(p0, p_goal, axis, min_jerk(k / n)), axis,
+                                                          self.ik.cutter_site, cfg.ik_iters_per_tick, up=up))
             self.tick(q, (q - q_prev) * cfg.control_hz)
         return n / cfg.control_hz
 
@@ -343,8 +356,9 @@ class ArmController:
                 return (k - 1) / cfg.control_hz
             q_prev = q
             with self.timer.stage("ik"):
-                q = self.ik.iterate(q, approach_point(p0, target + shift, axis, min_jerk(min(k, n) / n)), axis,
-                                    self.ik.cutter_site, cfg.ik_iters_per_tick, up=up)
+                q = self._limited(q_prev, self.ik.iterate(q, approach_point(p0, target + shift, axis,
+                                                                            min_jerk(min(k, n) / n)), axis,
+                                                          self.ik.cutter_site, cfg.ik_iters_per_tick, up=up))
             if seen and k == n + 1:
                 sc.enable_beams(True)  # from the wait on: the readings after a step are those of its start
             stopped = self.tick(q, (q - q_prev) * cfg.control_hz, until=seen if k > n else None)

@@ -99,14 +99,19 @@ def test_the_cutter_reaches_its_goal_before_the_cut_with_the_joint_feedback():
     scene = dataclasses.replace(ci, wind=dataclasses.replace(ci.wind, mean_speed_mps=0.0))  # no sway: the arm only
     default = ControllerConfig()
     errors = {}
-    for gain in (0.0, default.joint_feedback_gain):
+    # (feedback gain, command speed limit): the lag the feedback removes shows on the IK's raw commands (without
+    # the limit, whose smoother commands lag less: 1.4-1.7 mm without feedback); the default has both
+    settings = {(0.0, False): "no feedback", (default.joint_feedback_gain, False): "feedback",
+                (default.joint_feedback_gain, default.command_speed_limit): "default"}
+    for gain, limit in settings:
         # the approach axis from the base alone (approach_turns_deg): this test is about the servos' lag on the
         # re-orienting approach, not about which approach the planner picks among the leaves
         cfg = EpisodeConfig(scene=scene, detector="oracle", approach_turns_deg=(0.0,),
-                            controller=dataclasses.replace(default, joint_feedback_gain=gain))
+                            controller=dataclasses.replace(default, joint_feedback_gain=gain,
+                                                           command_speed_limit=limit))
         ep = Episode(cfg)
         try:
-            errors[gain] = []
+            errors[gain, limit] = []
             for kp in ep.scene.keypoints_world():
                 pick = kp[PICK_INDEX]
                 survey = ep._plan(pick, None)
@@ -121,11 +126,12 @@ def test_the_cutter_reaches_its_goal_before_the_cut_with_the_joint_feedback():
                 ep.controller.hold(0.1)  # N frames
                 ep.controller.move_linear(pick, fused["axis"], up=fused["up"])
                 assert ep.controller.settle(at_m=pick) <= cfg.controller.cut_settle_max_s + 1.01 / cfg.controller.control_hz
-                errors[gain].append(float(np.linalg.norm(ep.controller.cutter_pos() - pick)))
+                errors[gain, limit].append(float(np.linalg.norm(ep.controller.cutter_pos() - pick)))
                 ep.controller.move_linear(pick - cfg.retreat_m * fused["axis"], fused["axis"], up=fused["up"])
         finally:
             ep.scene.close()
-    print({g: np.round(np.array(e) * 1000, 2) for g, e in errors.items()})
-    assert len(errors[0.0]) >= 3
-    assert max(errors[default.joint_feedback_gain]) <= default.cut_ready_m
-    assert max(errors[0.0]) > 2 * default.cut_ready_m  # the lag the feedback removes
+    print({settings[k]: np.round(np.array(e) * 1000, 2) for k, e in errors.items()})
+    assert len(errors[0.0, False]) >= 3
+    assert max(errors[default.joint_feedback_gain, False]) <= default.cut_ready_m
+    assert max(errors[default.joint_feedback_gain, default.command_speed_limit]) <= default.cut_ready_m
+    assert max(errors[0.0, False]) > 2 * default.cut_ready_m  # the lag the feedback removes
