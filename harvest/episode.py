@@ -67,6 +67,7 @@ from perception.pipeline import (
     LocalizeConfig,
     Status,
     TargetLocalizer,
+    associate,
     predict_reverting,
     single_frame_world,
 )
@@ -607,20 +608,15 @@ class Episode:
              for i, f in enumerate(frames)], predicted_world, gate_m)
 
     def _observe_scores(self, loc: Localization, frames: list[Frame], gate_px: float = 8.0) -> list[float]:
-        """Per observed frame, the score of the detection whose pick keypoint lies within `gate_px` of the target's
-        tracked pick pixel (NaN where the track or such a detection is missing): how sure the detector is of the
+        """Per observed frame, the score of the detection `associate` takes for the target's tracked pick pixel
+        within `gate_px` (NaN where the track or such a detection is missing): how sure the detector is of the
         target from the observation pose (the localizer's kept detections: the detector is not run again)."""
         first = self.frame_index - len(frames) + 1
         out = []
         for i in range(len(frames)):
-            uv = loc.tracks_px[PICK_INDEX, i] if loc.detected else np.full(2, np.nan)
-            best = float("nan")
-            if np.isfinite(uv).all():
-                for d in self.localizer.cached(first + i) or []:
-                    kp = d.keypoints_px[PICK_INDEX]
-                    if np.isfinite(kp).all() and np.linalg.norm(kp - uv) <= gate_px and not best >= d.score:
-                        best = float(d.score)
-            out.append(best)
+            # a lost track's pixel (every frame of a missed target) is NaN: no distance passes the gate
+            det = associate(self.localizer.cached(first + i) or [], loc.tracks_px[PICK_INDEX, i], gate_px, PICK_INDEX)
+            out.append(float("nan") if det is None else float(det.score))
         return out
 
     def _servo_goal(self, loc: Localization, frames: list[Frame], pick: np.ndarray) -> Callable[[float | None],
