@@ -77,6 +77,7 @@ from sim.ik import (
     Capsule,
     ClearanceModel,
     IKConfig,
+    IKResult,
     approach_axis,
     joint_path,
     segment_point_distance,
@@ -481,15 +482,20 @@ class Episode:
         return i if dist[i] < 0.03 else None
 
     # ------------------------------------------------------------------ stages
+    def survey_view(self, aim_m, q0: np.ndarray) -> IKResult:
+        """Camera IK (from q0) for the survey view aimed at `aim_m`, one of survey_points_m: the first tree's
+        point, moved with the base; the camera survey_standoff_m before it, looking from the base, upright."""
+        aim = np.asarray(aim_m, float) + self.offset
+        view = approach_axis(aim, self.base)
+        with self.timer.stage("ik"):
+            return self.ik.solve(aim - self.config.survey_standoff_m * view, view, q0=q0, site=self.ik.camera_site,
+                                 up=np.array([0.0, 0.0, 1.0]))
+
     def survey(self) -> list[Candidate]:
         cfg = self.config
         found, frames = [], []
         for aim in cfg.survey_points_m:
-            aim = np.asarray(aim, float) + self.offset  # the survey points are the first tree's: moved with the base
-            view = approach_axis(aim, self.base)
-            with self.timer.stage("ik"):
-                res = self.ik.solve(aim - cfg.survey_standoff_m * view, view, q0=self.controller.q_cmd,
-                                    site=self.ik.camera_site, up=np.array([0.0, 0.0, 1.0]))
+            res = self.survey_view(aim, self.controller.q_cmd)
             if not res.converged:
                 continue
             self.controller.move_joints(res.q)

@@ -1,4 +1,4 @@
-"""The default survey views overlap: every shoot whose pick point a view sees lies whole in some view."""
+"""The default survey views overlap: nearly every shoot whose pick point a view sees lies whole in some view."""
 
 from __future__ import annotations
 
@@ -7,11 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from harvest.episode import EpisodeConfig
+from harvest.episode import Episode, EpisodeConfig
 from sim.camera import camera_pose, project
-from sim.ik import ArmIK, approach_axis
 from sim.keypoints import PICK_INDEX
-from sim.scene import Scene, SceneConfig
+from sim.scene import SceneConfig
 
 
 def _inside(uv: np.ndarray, z: np.ndarray, width: int, height: int, margin_px: float = 0.0) -> np.ndarray:
@@ -27,29 +26,25 @@ FOUR_VIEWS_M = ((0.65, -0.22, 1.55), (0.65, 0.22, 1.55), (0.65, 0.22, 1.95), (0.
 
 def _survey_projections(seed: int, points_m=None) -> list[tuple[np.ndarray, np.ndarray]]:
     """(pixels (S, 8, 2), depths (S, 8)) of every shoot's keypoints in each survey view (default: the episode's),
-    the camera placed by the episode's own camera IK (as `Episode.survey` does; occlusion ignored)."""
-    cfg = EpisodeConfig(scene=SceneConfig().with_seed(seed))
+    the camera placed by the episode's own survey IK (`Episode.survey_view`; occlusion ignored)."""
+    cfg = EpisodeConfig(scene=SceneConfig().with_seed(seed), detector="oracle")
     if points_m is not None:
         cfg = dataclasses.replace(cfg, survey_points_m=points_m)
-    scene = Scene(cfg.scene)
+    ep = Episode(cfg)
     try:
-        ik = ArmIK(cfg.scene.arm, scene.intrinsics.fovy_deg, cfg.ik)
-        base = np.asarray(cfg.scene.arm.base_pos_m, float)
+        scene = ep.scene
         kw = scene.keypoints_world().copy()
-        q = ik.nominal_q
+        q = ep.controller.q_cmd
         out = []
         for aim in cfg.survey_points_m:
-            aim = np.asarray(aim, float)
-            view = approach_axis(aim, base)
-            res = ik.solve(aim - cfg.survey_standoff_m * view, view, q0=q, site=ik.camera_site,
-                           up=np.array([0.0, 0.0, 1.0]))
+            res = ep.survey_view(aim, q)
             assert res.converged, f"survey view aimed at {aim} is unreachable"
-            q = res.q
+            q = res.q  # the survey moves there before solving the next view
             scene.set_arm_q(q)
             out.append(project(scene.intrinsics, camera_pose(scene.data, scene.cam_id), kw))
         return out
     finally:
-        scene.close()
+        ep.scene.close()
 
 
 def _cut_off(views, width: int, height: int) -> tuple[int, int]:
