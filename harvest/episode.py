@@ -231,6 +231,13 @@ class EpisodeConfig(Checked):
                                                          "still air ...")
     reacquire_gate_per_wind2_m: float = spec(0.0025, non_negative("m"), "... plus this times the squared wind speed "
                                                                         "(drag, so sway, ~ U^2)")
+    # A shoot the survey placed twice (one view's depth on an occluding leaf puts it 3-8 cm nearer) is two candidates;
+    # once it is cut, the other one can only be a gate miss on a shoot that is gone. Seeds 900-909/1200-1209 at 3 m/s
+    # (ECS-Tea): 11 of the 14 gate misses were such twins, 1-27 mm from the cut shoot's fused pick point; every other
+    # later candidate was at least 110 mm from it (docs/harvest.md "Twin candidates of a cut shoot").
+    duplicate_gate_m: float = spec(0.03, non_negative("m"), "after a successful cut, the remaining survey candidates "
+                                                            "within this distance of the cut shoot's fused pick point "
+                                                            "are that shoot and are dropped (0 = keep them)")
     ik: IKConfig = field(default_factory=IKConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
 
@@ -297,6 +304,7 @@ class StationResult:
     survey_detected: int
     unreachable: int
     rejected: int
+    duplicates: int = 0  # candidates dropped as twins of a shoot cut before (duplicate_gate_m)
 
 
 @dataclass
@@ -313,6 +321,7 @@ class EpisodeResult:
     split_s: dict[str, float]
     split_sim_s: dict[str, float] = field(default_factory=dict)  # simulated s per "state:motion" (cycle budget)
     stations: list[StationResult] = field(default_factory=list)  # one per tree of the row, in the order visited
+    duplicates: int = 0  # candidates dropped as twins of a shoot cut before (duplicate_gate_m)
 
 
 class NullRecorder:
@@ -345,6 +354,16 @@ def cut_miss_note(cut_error_mm: float, pick_error_mm: float, localization_tolera
     if np.isfinite(pick_error_mm) and pick_error_mm > localization_tolerance_mm:
         return f"cut missed, fused point off ({cut_error_mm:.1f} mm; fused {pick_error_mm:.1f} mm from the true pick point)"
     return f"cut missed ({cut_error_mm:.1f} mm)"
+
+
+def twins_dropped(cands: list[Candidate], cut_pick_world: np.ndarray, gate_m: float) -> list[Candidate]:
+    """The candidates left once the shoot whose fused pick point is `cut_pick_world` has been cut: those within
+    `gate_m` of it are that shoot (a second survey placement of it) and are dropped; all kept if the point is
+    unknown."""
+    p = np.asarray(cut_pick_world, float)
+    if not np.isfinite(p).all():
+        return list(cands)
+    return [c for c in cands if not float(np.linalg.norm(c.pick_world - p)) < gate_m]
 
 
 def frame_truth(context: Mapping) -> list[dict]:
@@ -480,6 +499,16 @@ class Episode:
         dist[self.scene.removed] = np.inf
         i = int(np.argmin(dist))
         return i if dist[i] < 0.03 else None
+
+    def _no_shoot_note(self, survey_pick: np.ndarray) -> str:
+        """Why no true shoot matched a candidate (scoring only): its survey point lies within 3 cm of a shoot cut
+        before (a second placement of it), or of none ("not a shoot": a false detection)."""
+        p = np.asarray(survey_pick, float)
+        if self.scene.removed.any() and np.isfinite(p).all():
+            dist = np.linalg.norm(self.scene.keypoints_world()[self.scene.removed, PICK_INDEX] - p, axis=1)
+            if dist.min() < 0.03:
+                return "its shoot was cut before"
+        return "not a shoot"
 
     # ------------------------------------------------------------------ stages
     def survey_view(self, aim_m, q0: np.ndarray) -> IKResult:
@@ -739,8 +768,9 @@ class Episode:
         pick = loc.keypoints_world[PICK_INDEX]
 
         def stop(note: str) -> TargetResult:
-            # a candidate no true shoot is near (survey point, else fused point) was a false detection
-            res.note = note if gi is not None else f"{note}; not a shoot"
+            # a candidate no true shoot is near (survey point, else fused point) was a false detection, or a second
+            # survey placement of a shoot already cut
+            res.note = note if gi is not None else f"{note}; {self._no_shoot_note(cand.pick_world)}"
             res.cycle_time_s = sc.time - t_start
             self.controller.ignore_geoms[:] = False
             return res
@@ -857,6 +887,7 @@ class Episode:
         t_arrived = self.scene.time
         self.unreachable = 0
         self.rejected = 0
+        duplicates = 0
         self._set_state(State.SURVEY)
         cands = self.survey()
         attempts = 0
@@ -873,6 +904,10 @@ class Episode:
             else:
                 attempts += 1
             results.append(r)
+            if r.cut_success and cfg.duplicate_gate_m > 0:
+                kept = twins_dropped(cands, r.keypoints_est_world_m[PICK_INDEX], cfg.duplicate_gate_m)
+                duplicates += len(cands) - len(kept)
+                cands[:] = kept
             self.progress("target", {"shoot_id": r.shoot_id, "pick_error_mm": r.pick_error_mm,
                                      "cut_success": r.cut_success, "attempted": attempts})
         # Shoots in scope that the survey never detected count as targets the robot missed.
@@ -886,7 +921,7 @@ class Episode:
         k = self.station
         return StationResult(k, cfg.scene.row.tree_seed(cfg.scene.tree, k), self.base.copy(), t_arrived, travel_s,
                              travel_contacts, len(self.in_scope), sum(1 for s in self.in_scope if s in self.survey_hits),
-                             self.unreachable, self.rejected)
+                             self.unreachable, self.rejected, duplicates)
 
     def run(self) -> EpisodeResult:
         """Every station of the row in turn (one tree: the one in front of the base): survey, harvest."""
@@ -902,7 +937,8 @@ class Episode:
         return EpisodeResult(cfg, results, sum(s.in_scope for s in stations), sum(s.survey_detected for s in stations),
                              sum(s.unreachable for s in stations), sum(s.rejected for s in stations),
                              sum(r.contacts for r in results), self.scene.time, self.timer.wall_s(),
-                             self.timer.split(), dict(self.controller.budget.seconds), stations)
+                             self.timer.split(), dict(self.controller.budget.seconds), stations,
+                             sum(s.duplicates for s in stations))
 
 
 def run_episode(config: EpisodeConfig, recorder=None, progress=None, scene: Scene | None = None) -> EpisodeResult:

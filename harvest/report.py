@@ -21,7 +21,7 @@ METRIC_KEYS: tuple[str, ...] = ("pck", "oks_mean", "pick_error_mm_median", "dete
 # of its trees'.
 COUNT_KEYS: tuple[str, ...] = ("targets", "detected", "localized", "cuts_attempted", "cuts_successful",
                                "arm_tree_contacts", "in_scope_shoots", "survey_detected", "unreachable_candidates",
-                               "rejected_candidates", "travel_arm_tree_contacts")
+                               "rejected_candidates", "duplicate_candidates", "travel_arm_tree_contacts")
 TREE_KEYS: tuple[str, ...] = ("tree", "seed", "station_base_pos_m", "arrived_s", "travel_s", "counts", "metrics")
 
 
@@ -74,21 +74,24 @@ def target_entry(t) -> dict:
 
 
 def _counts(targets: list, tolerance_mm: float, in_scope: int, survey_detected: int, unreachable: int,
-            rejected: int, travel_contacts: int) -> dict:
+            rejected: int, travel_contacts: int, duplicates: int = 0) -> dict:
     picks = np.array([t.pick_error_mm for t in targets if t.detected], float)
     return {"targets": len(targets), "detected": sum(bool(t.detected) for t in targets),
             "localized": int(np.sum(picks < tolerance_mm)), "cuts_attempted": sum(bool(t.cut_attempted) for t in targets),
             "cuts_successful": sum(bool(t.cut_success) for t in targets),
             "arm_tree_contacts": sum(int(t.contacts) for t in targets), "in_scope_shoots": int(in_scope),
             "survey_detected": int(survey_detected), "unreachable_candidates": int(unreachable),
-            "rejected_candidates": int(rejected), "travel_arm_tree_contacts": int(travel_contacts)}
+            "rejected_candidates": int(rejected), "duplicate_candidates": int(duplicates),
+            "travel_arm_tree_contacts": int(travel_contacts)}
 
 
-def _metrics(targets: list, tolerance_mm: float, contacts: int, in_scope: int, unreachable: int, rejected: int) -> dict:
+def _metrics(targets: list, tolerance_mm: float, contacts: int, in_scope: int, unreachable: int, rejected: int,
+             duplicates: int = 0) -> dict:
     metrics = episode_metrics(targets, tolerance_mm, contacts)
     metrics["in_scope_shoots"] = in_scope
     metrics["unreachable_candidates"] = unreachable
     metrics["rejected_candidates"] = rejected
+    metrics["duplicate_candidates"] = duplicates
     return {k: (_num(v) if isinstance(v, float) else v) for k, v in metrics.items()}
 
 
@@ -102,11 +105,11 @@ def row_entry(result) -> dict:
         trees.append({"tree": s.tree, "seed": s.seed, "station_base_pos_m": _nested(s.base_pos_m, 7),
                       "arrived_s": _num(s.arrived_s, 4), "travel_s": _num(s.travel_s, 4),
                       "counts": _counts(mine, tol, s.in_scope, s.survey_detected, s.unreachable, s.rejected,
-                                        s.travel_contacts),
+                                        s.travel_contacts, s.duplicates),
                       "metrics": _metrics(mine, tol, sum(int(t.contacts) for t in mine), s.in_scope, s.unreachable,
-                                          s.rejected)})
+                                          s.rejected, s.duplicates)})
     totals = _counts(result.targets, tol, result.in_scope, result.survey_detected, result.unreachable,
-                     result.rejected, sum(s.travel_contacts for s in result.stations))
+                     result.rejected, sum(s.travel_contacts for s in result.stations), result.duplicates)
     row = result.config.scene.row
     return {"count": row.count, "spacing_m": row.spacing_m, "trees": trees, "totals": totals}
 
@@ -121,7 +124,7 @@ def build_report(result, version: str) -> dict:
         "config": jsonable(cfg.to_dict()),
         "targets": [target_entry(t) for t in result.targets],
         "metrics": _metrics(result.targets, cfg.localization_tolerance_m * 1000, result.contacts, result.in_scope,
-                            result.unreachable, result.rejected),
+                            result.unreachable, result.rejected, result.duplicates),
         "timing": {"wall_s": round(result.wall_s, 3), "sim_s": round(result.sim_s, 4),
                    "split_wall_s": {k: round(v, 3) for k, v in result.split_s.items()},
                    "split_sim_s": {k: round(v, 4) for k, v in result.split_sim_s.items()}},

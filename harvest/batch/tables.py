@@ -20,9 +20,9 @@ CUT_MISSED = "cut missed"
 
 EPISODE_COLUMNS: tuple[str, ...] = (
     "key", "status", "error", "seed", *SWEPT, "targets", "detected", "cuts_attempted", "harvested",
-    "in_scope_shoots", "unreachable_candidates", "detection_rate", "localization_success_rate", "cut_success_rate",
-    "harvest_success_rate", "cycle_time_s_mean", "pick_error_mm_median", "pck_5mm", "pck_10mm", "pick_pck_5mm",
-    "pick_pck_10mm", "oks_mean", "arm_tree_contacts", "sim_s", "wall_s")
+    "in_scope_shoots", "unreachable_candidates", "duplicate_candidates", "detection_rate", "localization_success_rate",
+    "cut_success_rate", "harvest_success_rate", "cycle_time_s_mean", "pick_error_mm_median", "pck_5mm", "pck_10mm",
+    "pick_pck_5mm", "pick_pck_10mm", "oks_mean", "arm_tree_contacts", "sim_s", "wall_s")
 TARGET_COLUMNS: tuple[str, ...] = (
     "key", "seed", *SWEPT, "target", "shoot_id", "detected", "pick_error_mm", "cut_attempted", "cut_error_mm",
     "cut_success", "cycle_time_s", "arm_tree_contacts", "outcome")
@@ -61,6 +61,7 @@ def episode_row(record: dict) -> dict:
                cuts_attempted=sum(t["cut"]["attempted"] for t in targets),
                harvested=sum(t["cut"]["success"] for t in targets),
                in_scope_shoots=m["in_scope_shoots"], unreachable_candidates=m["unreachable_candidates"],
+               duplicate_candidates=m.get("duplicate_candidates", 0),  # absent from reports before session 13
                **{k: m[k] for k in ("detection_rate", "localization_success_rate", "cut_success_rate",
                                     "harvest_success_rate", "cycle_time_s_mean", "pick_error_mm_median", "oks_mean",
                                     "arm_tree_contacts")},
