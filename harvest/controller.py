@@ -197,6 +197,10 @@ class ArmController:
         self.contact_log: list[tuple[str, int, int]] = []  # ("phase:motion", geom, geom) of every contact event
         self._pairs: set[tuple[int, int]] = set()
         self.ignore_geoms = np.zeros(scene.model.ngeom, dtype=bool)  # e.g. the target shoot the blades must touch
+        # Contact events with the ignored geoms (the target shoot's own), logged apart: not arm-tree contacts, but
+        # a blade held by the target's own leaf misses its stem.
+        self.target_contact_log: list[tuple[str, int, int]] = []
+        self._target_pairs: set[tuple[int, int]] = set()
         # Simulated seconds per "phase:motion" (the cycle-time budget); the episode sets `phase` to its state.
         self.budget = StageTimer(clock=lambda: float(scene.data.time))
         self.phase = ""
@@ -215,17 +219,21 @@ class ArmController:
         """Take the current (kinematically set) arm pose as the command."""
         self.q_cmd = self.q
         self._pairs = set()
+        self._target_pairs = set()
 
-    def _contact_pairs(self) -> set[tuple[int, int]]:
+    def _contact_pairs(self) -> tuple[set[tuple[int, int]], set[tuple[int, int]]]:
+        """Arm-tree geom pairs in contact now, and arm-target pairs (the ignored geoms)."""
         d = self.scene.data
         n = d.ncon
         if n == 0:
-            return set()
+            return set(), set()
         g = d.contact.geom[:n]
         arm = self.scene.arm_geom_mask
         tree = self.scene.tree_geom_mask & ~self.ignore_geoms
+        own = self.ignore_geoms
         hit = (arm[g[:, 0]] & tree[g[:, 1]]) | (arm[g[:, 1]] & tree[g[:, 0]])
-        return {(int(a), int(b)) for a, b in g[hit]}
+        mine = (arm[g[:, 0]] & own[g[:, 1]]) | (arm[g[:, 1]] & own[g[:, 0]])
+        return {(int(a), int(b)) for a, b in g[hit]}, {(int(a), int(b)) for a, b in g[mine]}
 
     # ------------------------------------------------------------------ stepping
     def step_physics(self, n: int, until: Callable[[], bool] | None = None) -> bool:
@@ -235,13 +243,14 @@ class ArmController:
         with self.timer.stage("physics"):
             for _ in range(n):
                 sc.step(1)
-                pairs = self._contact_pairs() if sc.data.ncon else set()
-                new = pairs - self._pairs
-                if new:
-                    self.contact_events += len(new)
+                pairs, mine = self._contact_pairs() if sc.data.ncon else (set(), set())
+                new, new_mine = pairs - self._pairs, mine - self._target_pairs
+                if new or new_mine:
                     where = self.budget._stack[-1][0] if self.budget._stack else self.phase
+                    self.contact_events += len(new)
                     self.contact_log.extend((where, a, b) for a, b in sorted(new))
-                self._pairs = pairs
+                    self.target_contact_log.extend((where, a, b) for a, b in sorted(new_mine))
+                self._pairs, self._target_pairs = pairs, mine
                 if until is not None and until():
                     return True
         return False

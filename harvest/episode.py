@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -281,6 +281,7 @@ class TargetResult:
     contacts: int = 0
     rejected: bool = False  # the 3-D check refused it: no attempt spent (not a target unless it was a shoot)
     contact_events: list[str] = field(default_factory=list)  # "state:motion:geom/geom" of each, up to the cut
+    target_contact_events: list[str] = field(default_factory=list)  # the same for the target shoot's own geoms
     note: str = ""
     tree: int | None = None  # the tree the true shoot grows on (scene.shoot_tree; None when no true shoot matched)
     station: int = 0  # the row station (= tree index) the arm's base stood at for this attempt
@@ -346,14 +347,32 @@ class TimedRecorder:
         return timed
 
 
-def cut_miss_note(cut_error_mm: float, pick_error_mm: float, localization_tolerance_mm: float) -> str:
+def cut_miss_note(cut_error_mm: float, pick_error_mm: float, localization_tolerance_mm: float,
+                  met_parts: Sequence[str] = ()) -> str:
     """The scorer's note on a missed cut: "cut missed (X mm)" when the fused pick point was within the
     localization tolerance of the true one (what moved is the stem or the arm), else "cut missed, fused point
     off (X mm; fused Y mm from the true pick point)": the cut went where localization put it (e.g. the depth
-    of a leaf in front of the pick point), so the loss is localization's, not control's."""
+    of a leaf in front of the pick point), so the loss is localization's, not control's. `met_parts`: the target
+    shoot's own leaves or bud that the arm touched before the cut (e.g. "leaf3"), named after the reason
+    ("cut missed, the arm met its leaf3 (X mm)")."""
+    met = f", the arm met its {' and '.join(met_parts)}" if met_parts else ""
     if np.isfinite(pick_error_mm) and pick_error_mm > localization_tolerance_mm:
-        return f"cut missed, fused point off ({cut_error_mm:.1f} mm; fused {pick_error_mm:.1f} mm from the true pick point)"
-    return f"cut missed ({cut_error_mm:.1f} mm)"
+        return (f"cut missed, fused point off{met} ({cut_error_mm:.1f} mm; fused {pick_error_mm:.1f} mm from the "
+                f"true pick point)")
+    return f"cut missed{met} ({cut_error_mm:.1f} mm)"
+
+
+def shoot_parts_met(events: Sequence[str]) -> list[str]:
+    """The target shoot's leaves and bud (not its stem, which the blades must touch) in "state:motion:geom/geom"
+    contact events of the arm with the target, sorted ("shoot3_leaf3" -> "leaf3")."""
+    parts = set()
+    for e in events:
+        for name in e.rsplit(":", 1)[-1].split("/"):
+            if name.startswith("shoot") and "_" in name:
+                part = name.split("_", 1)[1]
+                if not part.startswith("stem"):
+                    parts.add(part)
+    return sorted(parts)
 
 
 def twins_dropped(cands: list[Candidate], cut_pick_world: np.ndarray, gate_m: float) -> list[Candidate]:
@@ -723,14 +742,17 @@ class Episode:
         return frames
 
     def attempt(self, cand: Candidate, plan: dict, retries: int | None = None,
-                since: tuple[float, int, int] | None = None) -> TargetResult:
+                since: tuple[float, int, int, int] | None = None) -> TargetResult:
         """Observe, localize, approach and cut one candidate. `retries` (default cut_retries): how many more times
         a sensed cut that saw no stem in the mouth may back off and try again; `since`: (start time, contact
-        events, contact-log length) of the first try, so a retry's result covers the whole attempt."""
+        events, contact-log and target-contact-log lengths) of the first try, so a retry's result covers
+        the whole attempt."""
         cfg = self.config
         sc = self.scene
         retries = cfg.cut_retries if retries is None else retries
-        t_start, contacts0, log0 = since or (sc.time, self.controller.contact_events, len(self.controller.contact_log))
+        ctl = self.controller
+        t_start, contacts0, log0, tlog0 = since or (sc.time, ctl.contact_events, len(ctl.contact_log),
+                                                    len(ctl.target_contact_log))
         gate_m = self.reacquire_gate_m()
         servo = cfg.approach == "servo"
         at_precut = self.observe_pose == "precut"
@@ -815,7 +837,7 @@ class Episode:
             res.cut_trigger = self.controller.last_cut_trigger
             res.retries = cfg.cut_retries - retries
             if res.cut_trigger == "timeout" and retries > 0:  # no stem came into the mouth: blades still open
-                return self._retry(cand, loc, pick, plan, retries, (t_start, contacts0, log0), stop)
+                return self._retry(cand, loc, pick, plan, retries, (t_start, contacts0, log0, tlog0), stop)
         else:
             self.controller.move_linear(pick, plan["axis"], up=plan["up"])
             self.controller.settle(at_m=pick)
@@ -824,12 +846,15 @@ class Episode:
         res.contacts = self.controller.contact_events - contacts0
         res.contact_events = [f"{phase}:{self._geom_name(a)}/{self._geom_name(b)}"
                               for phase, a, b in self.controller.contact_log[log0:]]
+        res.target_contact_events = [f"{phase}:{self._geom_name(a)}/{self._geom_name(b)}"
+                                     for phase, a, b in self.controller.target_contact_log[tlog0:]]
         if gi is not None:
             res.cut_error_mm = float(np.linalg.norm(self.controller.cutter_pos() - sc.keypoints_world()[gi, PICK_INDEX])
                                      * 1000)
             res.cut_success = res.cut_error_mm <= cfg.cut_tolerance_m * 1000
             if not res.cut_success:
-                res.note = cut_miss_note(res.cut_error_mm, res.pick_error_mm, cfg.localization_tolerance_m * 1000)
+                res.note = cut_miss_note(res.cut_error_mm, res.pick_error_mm, cfg.localization_tolerance_m * 1000,
+                                         shoot_parts_met(res.target_contact_events))
         else:
             res.note = "not a shoot"
         self.recorder.cut(sc, res)
@@ -849,7 +874,7 @@ class Episode:
         self.controller.ignore_geoms[:] = False
 
     def _retry(self, cand: Candidate, loc: Localization, pick: np.ndarray, plan: dict, retries: int,
-               since: tuple[float, int, int], stop: Callable[[str], TargetResult]) -> TargetResult:
+               since: tuple[float, int, int, int], stop: Callable[[str], TargetResult]) -> TargetResult:
         """Back off along the approach and attempt the target again from the servo's last estimate."""
         self._retreat(pick, plan)
         kp = np.where(np.isfinite(loc.keypoints_world), loc.keypoints_world, cand.keypoints_world)

@@ -66,6 +66,7 @@ def target_entry(t) -> dict:
         "cycle_time_s": _num(t.cycle_time_s, 4),
         "arm_tree_contacts": int(t.contacts),
         "arm_tree_contact_events": list(t.contact_events),
+        "target_contact_events": list(t.target_contact_events),
         "note": t.note,
         "tree": t.tree,
         "station": int(t.station),

@@ -186,6 +186,24 @@ def test_a_cut_missed_on_a_mislocalized_point_is_its_own_outcome():
     assert outcome({**t, "note": cut_miss_note(12.0, float("nan"), 10.0)}) == "cut missed"
 
 
+def test_a_cut_missed_after_the_arm_met_the_targets_own_leaf_says_so():
+    """The target's own leaves and bud in its contact events (not its stem, which the blades must touch) are named
+    in the note and make an outcome of their own."""
+    from harvest.episode import cut_miss_note, shoot_parts_met
+
+    events = ["approach:servo:cutter_bladel/shoot6_leaf3", "approach:servo:shoot6_stem_a/cutter_bladel",
+              "retreat:linear:shoot6_bud/cutter_blader", "approach:servo:cutter_blader/shoot6_leaf3"]
+    assert shoot_parts_met(events) == ["bud", "leaf3"]
+    assert shoot_parts_met(events[1:2]) == []
+    t = {"cut": {"success": False, "attempted": True}}
+    note = cut_miss_note(14.72, 2.2, 10.0, ["leaf3"])
+    assert note == "cut missed, the arm met its leaf3 (14.7 mm)"
+    assert outcome({**t, "note": note}) == "cut missed, the arm met its leaf3"
+    assert outcome({**t, "note": cut_miss_note(23.1, 22.0, 10.0, ["bud", "leaf3"])}) == (
+        "cut missed, fused point off, the arm met its bud and leaf3")
+    assert cut_miss_note(10.9, 1.2, 10.0, []) == "cut missed (10.9 mm)"
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["--seeds", "5-2"], "--seeds"),
     (["--seeds", "0", "--fusion", "bogus"], "--fusion"),

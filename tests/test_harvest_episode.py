@@ -46,6 +46,19 @@ def test_report_schema_and_success(runs):
     assert r["timing"]["sim_s"] > 0 and r["timing"]["wall_s"] > 0
 
 
+def test_contacts_with_the_target_shoot_are_logged_apart(runs):
+    """The blades must touch the target's stem to cut it: those contacts are the target's own (target_contact_events,
+    its geoms only), never arm-tree contacts; a cut that closed on its stem touched it."""
+    r = load(runs[0])
+    cut = [t for t in r["targets"] if t["cut"]["success"]]
+    assert cut
+    for t in r["targets"]:
+        own = f"shoot{t['shoot_id']}_"
+        assert all(own in e.rsplit(":", 1)[-1] for e in t["target_contact_events"])
+        assert not any(own in e.rsplit(":", 1)[-1] for e in t["arm_tree_contact_events"])
+    assert sum(any(f"shoot{t['shoot_id']}_stem" in e for e in t["target_contact_events"]) for t in cut) >= len(cut) / 2
+
+
 def test_same_seed_same_report_apart_from_timing(runs):
     a, b = load(runs[0]), load(runs[1])
     a.pop("timing"), b.pop("timing")
