@@ -98,6 +98,8 @@ APPROACHES: tuple[str, ...] = ("open-loop", "servo")
 MAX_TARGETS = 1000
 OBSERVE_POSES: tuple[str, ...] = ("auto", "precut", "standoff")
 TARGET_ORDERS: tuple[str, ...] = ("cutter", "base")
+# The scorer's match (ground truth, scoring only): a candidate is the true shoot whose pick point lies this close.
+TRUTH_MATCH_M = 0.03
 
 
 class State(enum.Enum):
@@ -508,7 +510,8 @@ class Episode:
         return out
 
     def _gt_index(self, shoot_id: int | None, pick_est: np.ndarray) -> int | None:
-        """Scene index of the shoot a target is (oracle id, else the nearest true pick point within 3 cm)."""
+        """Scene index of the shoot a target is (oracle id, else the nearest true pick point still on the tree
+        within TRUTH_MATCH_M)."""
         if shoot_id is not None:
             hit = np.flatnonzero(self.scene.shoot_ids == shoot_id)
             return int(hit[0]) if hit.size else None
@@ -517,15 +520,15 @@ class Episode:
         dist = np.linalg.norm(self.scene.keypoints_world()[:, PICK_INDEX] - pick_est, axis=1)
         dist[self.scene.removed] = np.inf
         i = int(np.argmin(dist))
-        return i if dist[i] < 0.03 else None
+        return i if dist[i] < TRUTH_MATCH_M else None
 
     def _no_shoot_note(self, survey_pick: np.ndarray) -> str:
-        """Why no true shoot matched a candidate (scoring only): its survey point lies within 3 cm of a shoot cut
-        before (a second placement of it), or of none ("not a shoot": a false detection)."""
+        """Why no true shoot matched a candidate (scoring only): its survey point lies within TRUTH_MATCH_M of a
+        shoot cut before (a second placement of it), or of none ("not a shoot": a false detection)."""
         p = np.asarray(survey_pick, float)
         if self.scene.removed.any() and np.isfinite(p).all():
             dist = np.linalg.norm(self.scene.keypoints_world()[self.scene.removed, PICK_INDEX] - p, axis=1)
-            if dist.min() < 0.03:
+            if dist.min() < TRUTH_MATCH_M:
                 return "its shoot was cut before"
         return "not a shoot"
 
