@@ -41,6 +41,7 @@ import numpy as np
 
 from harvest.controller import ArmController, ControllerConfig, CutSensor
 from harvest.detectors import build_detector, resolve_detector
+from harvest.metrics import cut_offset_mm
 from harvest.survey import Candidate, ShootLimits, implausible_shoot, merge_candidates
 from harvest.timing import StageTimer
 from perception.checks import (
@@ -82,7 +83,7 @@ from sim.ik import (
     joint_path,
     segment_point_distance,
 )
-from sim.keypoints import PICK_INDEX
+from sim.keypoints import KEYPOINT_NAMES, PICK_INDEX
 from sim.rotations import axis_rotation
 from sim.scene import Frame, Scene, SceneConfig
 
@@ -100,6 +101,7 @@ OBSERVE_POSES: tuple[str, ...] = ("auto", "precut", "standoff")
 TARGET_ORDERS: tuple[str, ...] = ("cutter", "base")
 # The scorer's match (ground truth, scoring only): a candidate is the true shoot whose pick point lies this close.
 TRUTH_MATCH_M = 0.03
+NODE_ABOVE_PICK = KEYPOINT_NAMES.index("leaf3_node")  # the lower stem runs straight from the pick point to this node
 
 
 class State(enum.Enum):
@@ -276,6 +278,8 @@ class TargetResult:
     reported: np.ndarray = field(default_factory=lambda: np.zeros(8, bool))  # keypoints the detector gave
     cut_attempted: bool = False
     cut_error_mm: float = float("nan")
+    cut_along_stem_mm: float = float("nan")  # the cutter site from the true pick point along the stem (+: up)
+    cut_beside_stem_mm: float = float("nan")  # ... and its distance from the stem's axis (harvest.metrics.cut_offset_mm)
     cut_success: bool = False
     retries: int = 0  # sensed cuts retried because no stem came into the mouth (cut_retries)
     cut_trigger: str | None = None  # the sensed cut: "beam" (the beams closed the blades), "timeout"; None without
@@ -350,18 +354,23 @@ class TimedRecorder:
 
 
 def cut_miss_note(cut_error_mm: float, pick_error_mm: float, localization_tolerance_mm: float,
-                  met_parts: Sequence[str] = ()) -> str:
+                  met_parts: Sequence[str] = (), along_beside_mm: tuple[float, float] | None = None) -> str:
     """The scorer's note on a missed cut: "cut missed (X mm)" when the fused pick point was within the
     localization tolerance of the true one (what moved is the stem or the arm), else "cut missed, fused point
     off (X mm; fused Y mm from the true pick point)": the cut went where localization put it (e.g. the depth
     of a leaf in front of the pick point), so the loss is localization's, not control's. `met_parts`: the target
     shoot's own leaves or bud that the arm touched before the cut (e.g. "leaf3"), named after the reason
-    ("cut missed, the arm met its leaf3 (X mm)")."""
+    ("cut missed, the arm met its leaf3 (X mm)"). `along_beside_mm`: the cut's offset along and beside the true
+    stem (`harvest.metrics.cut_offset_mm`), written after the error ("X mm: A mm up the stem, B mm beside it")."""
     met = f", the arm met its {' and '.join(met_parts)}" if met_parts else ""
+    where = ""
+    if along_beside_mm is not None and np.isfinite(along_beside_mm).all():
+        along, beside = along_beside_mm
+        where = f": {abs(along):.1f} mm {'up' if along >= 0 else 'down'} the stem, {beside:.1f} mm beside it"
     if np.isfinite(pick_error_mm) and pick_error_mm > localization_tolerance_mm:
-        return (f"cut missed, fused point off{met} ({cut_error_mm:.1f} mm; fused {pick_error_mm:.1f} mm from the "
-                f"true pick point)")
-    return f"cut missed{met} ({cut_error_mm:.1f} mm)"
+        return (f"cut missed, fused point off{met} ({cut_error_mm:.1f} mm{where}; fused {pick_error_mm:.1f} mm from "
+                f"the true pick point)")
+    return f"cut missed{met} ({cut_error_mm:.1f} mm{where})"
 
 
 def shoot_parts_met(events: Sequence[str]) -> list[str]:
@@ -852,12 +861,15 @@ class Episode:
         res.target_contact_events = [f"{phase}:{self._geom_name(a)}/{self._geom_name(b)}"
                                      for phase, a, b in self.controller.target_contact_log[tlog0:]]
         if gi is not None:
-            res.cut_error_mm = float(np.linalg.norm(self.controller.cutter_pos() - sc.keypoints_world()[gi, PICK_INDEX])
-                                     * 1000)
+            truth = sc.keypoints_world()[gi]
+            res.cut_error_mm = float(np.linalg.norm(self.controller.cutter_pos() - truth[PICK_INDEX]) * 1000)
+            res.cut_along_stem_mm, res.cut_beside_stem_mm = cut_offset_mm(self.controller.cutter_pos(),
+                                                                          truth[PICK_INDEX], truth[NODE_ABOVE_PICK])
             res.cut_success = res.cut_error_mm <= cfg.cut_tolerance_m * 1000
             if not res.cut_success:
                 res.note = cut_miss_note(res.cut_error_mm, res.pick_error_mm, cfg.localization_tolerance_m * 1000,
-                                         shoot_parts_met(res.target_contact_events))
+                                         shoot_parts_met(res.target_contact_events),
+                                         (res.cut_along_stem_mm, res.cut_beside_stem_mm))
         else:
             res.note = "not a shoot"
         self.recorder.cut(sc, res)

@@ -38,6 +38,23 @@ def _finite_or_none(x: float) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+def cut_offset_mm(cutter_m: np.ndarray, pick_m: np.ndarray, node_m: np.ndarray) -> tuple[float, float]:
+    """Where a cut closed relative to the true stem (scoring only): (along, beside) in mm, `along` the signed
+    distance of the cutter site from the true pick point along the stem's axis (+: up the stem, towards the leaf3
+    node `node_m`; the lower stem is straight from the pick point to that node), `beside` its distance from the
+    stem's axis line. A cut with the stem in the blade mouth but at the wrong height has a small `beside` and a
+    large `along`."""
+    c, p, n = (np.asarray(x, float) for x in (cutter_m, pick_m, node_m))
+    axis = n - p
+    length = float(np.linalg.norm(axis))
+    if not (np.isfinite(c).all() and np.isfinite(axis).all()) or length == 0.0:
+        return float("nan"), float("nan")
+    v = c - p
+    along = float(v @ axis) / length
+    beside = float(np.linalg.norm(v - along * axis / length))
+    return along * 1000.0, beside * 1000.0
+
+
 def episode_metrics(targets: list, localization_tolerance_mm: float, contacts: int) -> dict:
     """The report's `metrics` block from TargetResults (rates are None when their denominator is 0)."""
     detected = [t for t in targets if t.detected]

@@ -62,6 +62,7 @@ def target_entry(t) -> dict:
         "fusion": {"rule_used": list(t.rule_used), "frames_used": [int(x) for x in t.frames_used],
                    "sigma_m": [_num(x, 7) for x in t.sigma_m]},
         "cut": {"attempted": bool(t.cut_attempted), "error_mm": _num(t.cut_error_mm, 4),
+                "along_stem_mm": _num(t.cut_along_stem_mm, 4), "beside_stem_mm": _num(t.cut_beside_stem_mm, 4),
                 "success": bool(t.cut_success), "trigger": t.cut_trigger, "retries": t.retries},
         "cycle_time_s": _num(t.cycle_time_s, 4),
         "arm_tree_contacts": int(t.contacts),

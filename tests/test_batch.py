@@ -8,6 +8,7 @@ import json
 import math
 
 import cv2
+import numpy as np
 import pytest
 from scipy.stats import binomtest
 
@@ -202,6 +203,48 @@ def test_a_cut_missed_after_the_arm_met_the_targets_own_leaf_says_so():
     assert outcome({**t, "note": cut_miss_note(23.1, 22.0, 10.0, ["bud", "leaf3"])}) == (
         "cut missed, fused point off, the arm met its bud and leaf3")
     assert cut_miss_note(10.9, 1.2, 10.0, []) == "cut missed (10.9 mm)"
+
+
+def test_cut_offset_by_hand():
+    """Along the stem from the pick point towards the leaf3 node, and the distance from the stem's axis line."""
+    from harvest.metrics import cut_offset_mm
+
+    pick, node = np.array([0.1, 0.2, 1.5]), np.array([0.1, 0.2, 1.515])  # a vertical stem, node 15 mm up
+    along, beside = cut_offset_mm(pick + [0.003, 0.004, 0.020], pick, node)
+    assert (along, beside) == (pytest.approx(20.0), pytest.approx(5.0))  # 3-4-5 beside it, 20 mm up
+    along, beside = cut_offset_mm(pick + [0.0, 0.0, -0.0189], pick, node)
+    assert (along, beside) == (pytest.approx(-18.9), pytest.approx(0.0, abs=1e-9))
+    # a stem tilted 45 degrees in x-z; the cutter 10 mm along it and 6 mm out along y
+    node = pick + np.array([0.01, 0.0, 0.01])
+    along, beside = cut_offset_mm(pick + 0.01 * np.array([1, 0, 1]) / np.sqrt(2) + [0, 0.006, 0], pick, node)
+    assert (along, beside) == (pytest.approx(10.0), pytest.approx(6.0))
+    assert np.isnan(cut_offset_mm(pick, pick, pick)).all()  # no stem axis
+    assert np.isnan(cut_offset_mm(np.full(3, np.nan), pick, node)).all()
+
+
+def test_a_missed_cut_says_where_on_the_stem_the_blades_closed():
+    from harvest.batch.tables import missed_cut_split
+    from harvest.episode import cut_miss_note
+
+    t = {"cut": {"success": False, "attempted": True}}
+    note = cut_miss_note(26.7, 2.4, 10.0, ["leaf3"], (26.51, 3.2))
+    assert note == "cut missed, the arm met its leaf3 (26.7 mm: 26.5 mm up the stem, 3.2 mm beside it)"
+    assert outcome({**t, "note": note}) == "cut missed, the arm met its leaf3"
+    note = cut_miss_note(19.3, 12.0, 10.0, (), (-18.9, 3.4))
+    assert note == ("cut missed, fused point off (19.3 mm: 18.9 mm down the stem, 3.4 mm beside it; fused 12.0 mm "
+                    "from the true pick point)")
+    assert outcome({**t, "note": note}) == "cut missed, fused point off"
+    assert cut_miss_note(10.9, 1.2, 10.0, [], (float("nan"), float("nan"))) == "cut missed (10.9 mm)"
+
+    def target(ok, along, beside):
+        return {"cut": {"attempted": True, "success": ok, "along_stem_mm": along, "beside_stem_mm": beside}}
+    split = missed_cut_split([target(False, 26.5, 3.2), target(False, -18.9, 3.4), target(False, 2.0, 12.0),
+                              target(True, 1.0, 1.0), target(False, None, None),
+                              {"cut": {"attempted": False, "success": False}}])
+    assert split == {"missed": 3, "along_stem": 2, "beside_stem": 1, "along_mm_median": 18.9,
+                     "beside_mm_median": 3.4}
+    assert missed_cut_split([]) == {"missed": 0, "along_stem": 0, "beside_stem": 0, "along_mm_median": None,
+                                    "beside_mm_median": None}
 
 
 @pytest.mark.parametrize("argv, needle", [

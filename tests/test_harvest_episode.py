@@ -59,6 +59,19 @@ def test_contacts_with_the_target_shoot_are_logged_apart(runs):
     assert sum(any(f"shoot{t['shoot_id']}_stem" in e for e in t["target_contact_events"]) for t in cut) >= len(cut) / 2
 
 
+def test_cut_offsets_split_the_cut_error_along_and_beside_the_true_stem(runs):
+    """report cut.along_stem_mm / beside_stem_mm are orthogonal parts of cut.error_mm (Pythagoras), and a cut that
+    harvested closed within the tolerance both ways."""
+    r = load(runs[0])
+    cut = [t["cut"] for t in r["targets"] if t["cut"]["attempted"] and t["cut"]["error_mm"] is not None]
+    assert cut
+    for c in cut:
+        assert np.hypot(c["along_stem_mm"], c["beside_stem_mm"]) == pytest.approx(c["error_mm"], abs=2e-4)
+        assert c["beside_stem_mm"] >= 0
+        if c["success"]:
+            assert abs(c["along_stem_mm"]) <= 10.0 and c["beside_stem_mm"] <= 10.0
+
+
 def test_same_seed_same_report_apart_from_timing(runs):
     a, b = load(runs[0]), load(runs[1])
     a.pop("timing"), b.pop("timing")

@@ -25,7 +25,7 @@ EPISODE_COLUMNS: tuple[str, ...] = (
     "pick_pck_5mm", "pick_pck_10mm", "oks_mean", "arm_tree_contacts", "sim_s", "wall_s")
 TARGET_COLUMNS: tuple[str, ...] = (
     "key", "seed", *SWEPT, "target", "shoot_id", "detected", "pick_error_mm", "cut_attempted", "cut_error_mm",
-    "cut_success", "cycle_time_s", "arm_tree_contacts", "outcome")
+    "cut_along_stem_mm", "cut_beside_stem_mm", "cut_success", "cycle_time_s", "arm_tree_contacts", "outcome")
 
 
 def outcome(target: dict) -> str:
@@ -77,7 +77,8 @@ def target_rows(record: dict) -> list[dict]:
     base = {"key": record["key"], "seed": record["settings"]["seed"], **{k: record["settings"][k] for k in SWEPT}}
     return [{**base, "target": i, "shoot_id": t["shoot_id"], "detected": t["detected"],
              "pick_error_mm": t["pick_error_mm"], "cut_attempted": t["cut"]["attempted"],
-             "cut_error_mm": t["cut"]["error_mm"], "cut_success": t["cut"]["success"],
+             "cut_error_mm": t["cut"]["error_mm"], "cut_along_stem_mm": t["cut"].get("along_stem_mm"),
+             "cut_beside_stem_mm": t["cut"].get("beside_stem_mm"), "cut_success": t["cut"]["success"],
              "cycle_time_s": t["cycle_time_s"], "arm_tree_contacts": t.get("arm_tree_contacts", 0),
              "outcome": outcome(t)} for i, t in enumerate(record["report"]["targets"])]
 
@@ -86,6 +87,18 @@ def _rate(k: int, n: int) -> dict:
     lo, hi = wilson_interval(k, n)
     return {"successes": k, "trials": n, "rate": k / n if n else None,
             "ci95": [None if math.isnan(lo) else lo, None if math.isnan(hi) else hi]}
+
+
+def missed_cut_split(targets: list[dict]) -> dict:
+    """The missed cuts on true shoots split by where the blades closed (report `cut.along_stem_mm` /
+    `beside_stem_mm`): mostly along the stem (|along| > beside: the stem in the mouth, the height wrong) or mostly
+    beside it; with the medians of |along| and beside over all of them (mm, None without such cuts)."""
+    offs = [(abs(t["cut"]["along_stem_mm"]), t["cut"]["beside_stem_mm"]) for t in targets
+            if t["cut"]["attempted"] and not t["cut"]["success"] and t["cut"].get("along_stem_mm") is not None
+            and t["cut"].get("beside_stem_mm") is not None]
+    return {"missed": len(offs), "along_stem": sum(a > b for a, b in offs), "beside_stem": sum(a <= b for a, b in offs),
+            "along_mm_median": statistics.median(a for a, _ in offs) if offs else None,
+            "beside_mm_median": statistics.median(b for _, b in offs) if offs else None}
 
 
 def summarize(records: Sequence[dict]) -> list[dict]:
@@ -118,6 +131,7 @@ def summarize(records: Sequence[dict]) -> list[dict]:
             "pick_pck_10mm": _share(picks, 10.0),
             "arm_tree_contacts": sum(r["report"]["metrics"]["arm_tree_contacts"] for r in done),
             "outcomes": dict(Counter(outcome(t) for t in targets).most_common()),
+            "missed_cuts": missed_cut_split(targets),
             "errors": dict(Counter(r.get("error", "").split(":")[0] for r in recs if r["status"] != "done")),
         })
     return out
@@ -159,6 +173,11 @@ def summary_markdown(summary: list[dict]) -> str:
         label = ", ".join(f"{k}={s[k]}" for k in SWEPT)
         hist = "; ".join(f"{k}: {v}" for k, v in g["outcomes"].items()) or "no targets"
         lines.append(f"- {label}: {hist}")
+        mc = g.get("missed_cuts")
+        if mc and mc["missed"]:
+            lines.append(f"  - missed cuts on true shoots: {mc['missed']}; {mc['along_stem']} mostly along the stem (the "
+                         f"stem in the mouth, the height wrong), {mc['beside_stem']} mostly beside it; median "
+                         f"{mc['along_mm_median']:.1f} mm along, {mc['beside_mm_median']:.1f} mm beside")
         if g["errors"]:
             lines.append("  - failed episodes: " + "; ".join(f"{k}: {v}" for k, v in g["errors"].items()))
     return "\n".join(lines) + "\n"
