@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harvest.episode import EpisodeResult
+from harvest.results import EpisodeResult
 
 
 @dataclass

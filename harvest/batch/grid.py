@@ -8,7 +8,7 @@ import itertools
 import json
 from dataclasses import dataclass, field
 
-from harvest.episode import EpisodeConfig
+from harvest.episode_config import EpisodeConfig
 from harvest.report import jsonable
 from sim.errors import ConfigError
 

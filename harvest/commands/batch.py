@@ -93,7 +93,7 @@ def parse_seed_list(tokens: list[str]) -> tuple[int, ...]:
 
 def base_config(path: Path | None, targets: int | None):
     """The grid's base EpisodeConfig from --config (scene or episode TOML) and --targets."""
-    from harvest.episode import EpisodeConfig
+    from harvest.episode_config import EpisodeConfig
     from sim.scene import SceneConfig
 
     cfg = EpisodeConfig()
@@ -125,7 +125,7 @@ def build_grid(args: argparse.Namespace):
     """BatchGrid from the flags; every bad value raises ConfigError naming its flag, before anything runs."""
     from harvest.batch import BatchGrid
     from harvest.detectors import resolve_detector
-    from harvest.episode import APPROACHES
+    from harvest.episode_config import APPROACHES
     from perception.fusion import RULES
 
     for rule in args.fusion or ():

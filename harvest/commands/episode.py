@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from harvest.episode import EpisodeConfig
+from harvest.episode_config import EpisodeConfig
 from perception.checks import flag
 from sim.errors import ConfigError, SimulationError
 from sim.scene import SceneConfig
@@ -104,7 +104,7 @@ def build_episode_config(args: argparse.Namespace):
     """EpisodeConfig from the flags; every bad value raises ConfigError naming its flag, before any simulation."""
     from harvest.commands.scene import build_config
     from harvest.detectors import resolve_detector
-    from harvest.episode import APPROACHES, OBSERVE_POSES, EpisodeConfig
+    from harvest.episode_config import APPROACHES, OBSERVE_POSES, EpisodeConfig
     from perception.pipeline import PIPELINE_RULES as RULES
     from perception.pipeline import LocalizeConfig
 

@@ -1,0 +1,188 @@
+"""`EpisodeConfig`: everything that defines one harvest episode (scene, detector, localization, motion and scoring),
+with its choices and the default survey views; validated declaratively, replayed from a report by `from_dict`."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from harvest.controller import ControllerConfig
+from harvest.survey import ShootLimits
+from perception.checks import (
+    Checked,
+    Flag,
+    Number,
+    OneOf,
+    Range,
+    Seq,
+    Text,
+    fraction,
+    integer,
+    non_negative,
+    positive,
+    spec,
+)
+from perception.ecs_tea_detector import DEFAULT_REFINER_WEIGHTS
+from perception.errors import ConfigError
+from perception.pipeline import LocalizeConfig
+from sim.config_dict import config_from_dict
+from sim.ik import IKConfig
+from sim.scene import SceneConfig
+
+# Three rows 0.27 m apart: at 0.55 m a view spans about 0.42 m in height, so the rows overlap by more than a shoot
+# and a shoot cut off at one view's edge is whole in the next, up to the canopy's top shoots (the previous two rows,
+# 1.55 and 1.95 m, overlapped by 2 cm: docs/harvest.md "Survey views that overlap").
+DEFAULT_SURVEY_POINTS_M: tuple[tuple[float, float, float], ...] = (
+    (0.65, -0.22, 1.58), (0.65, 0.22, 1.58), (0.65, 0.22, 1.85), (0.65, -0.22, 1.85), (0.65, -0.22, 2.12),
+    (0.65, 0.22, 2.12))
+
+
+APPROACHES: tuple[str, ...] = ("open-loop", "servo")
+MAX_TARGETS = 1000
+OBSERVE_POSES: tuple[str, ...] = ("auto", "precut", "standoff")
+TARGET_ORDERS: tuple[str, ...] = ("cutter", "base")
+
+@dataclass(frozen=True)
+class EpisodeConfig(Checked):
+    """Everything that defines one episode (scene, detector, localization, motion and scoring)."""
+
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    detector: str = spec("ecs-tea", Text(), "ecs-tea (the shipped weights) or oracle (ground truth + pixel noise)")
+    # on by default: 71.4 % against 44.7 % harvest at 3 m/s, seeds 600-619 (docs/harvest.md, "ECS-Tea with the pick refiner")
+    pick_refiner: str = spec(str(DEFAULT_REFINER_WEIGHTS), Text(allow_empty=True),
+                             "ECS-Tea's second stage: a pick-refiner weights file (teasim refiner) that re-places the "
+                             "pick point and stem nodes from a full-resolution crop of each detection (default: the "
+                             "shipped assets/weights/pick-refiner.pt; \"\": off; the oracle ignores it)")
+    detector_reference_m: float = spec(0.0, Number(0.0, 10.0, unit="m"),
+                                       "ECS-Tea: a target expected nearer than this is detected in its frame shrunk "
+                                       "by depth / this (the shoot at the size it has from this distance); 0: off")
+    detector_refine_full_res: bool = spec(True, Flag(), "... with the pick refiner on the full-resolution frame "
+                                                        "(false: on the shrunk one)")
+    oracle_pixel_noise_px: float = spec(1.0, non_negative("px", 100.0), "oracle keypoint noise std")
+    oracle_miss_rate: float = spec(0.0, fraction(), "oracle: probability a detectable shoot is missed")
+    localization: LocalizeConfig = field(default_factory=LocalizeConfig)
+    targets: int = spec(10, integer(1, MAX_TARGETS), "K: attempts before the episode ends (in a row: per tree)")
+    time_budget_s: float = spec(120.0, positive("s", 3600.0), "simulated seconds after which no target is started "
+                                                              "(in a row: per tree, from the arrival at its station)")
+    standoff_m: float = spec(0.35, positive("m", 3.0),
+                             "camera distance of the separate observation pose (observe=standoff, fallback)")
+    # observed from the pre-cut pose, the camera sees the pick point at about 0.22 m (beyond the D435i's 0.175 m)
+    precut_offset_m: float = spec(0.12, positive("m", 1.0),
+                                  "pre-cut pose: the cutter this far before the pick point along the approach")
+    observe: str = spec("auto", OneOf(OBSERVE_POSES),
+                        "precut: the N frames from the pre-cut pose (no transfer between observing and approaching); "
+                        "standoff: a camera pose standoff_m away first, then a transfer to the pre-cut pose; auto: "
+                        "standoff for ECS-Tea (which localizes better from 0.35 m), precut otherwise")
+    retreat_m: float = spec(0.12, non_negative("m", 1.0), "back out this far along the approach after the cut (the "
+                                                          "next transfer then starts outside the canopy)")
+    cut_tolerance_m: float = spec(0.01, positive("m", 1.0), "a cut counts within this distance of the true pick point")
+    localization_tolerance_m: float = spec(0.01, positive("m", 1.0), "a fused pick point counts within this distance")
+    min_score: float = spec(0.3, fraction(), "survey candidates below this detector score are never targets "
+                                           "(on ECS-Tea's flat F1 optimum at survey range: docs/model-card.md)")
+    # off by default: a true shoot's fused leaf3 node can be centimetres off in depth; with ECS-Tea and the refiner
+    # at 3 m/s (seeds 600-609) it refused 7 true shoots and harvested 64.4 % against 68.9 % without it
+    shoot_check: bool = spec(False, Flag(), "a fused candidate whose 3-D size is not a tea shoot's is not cut")
+    shoot_limits: ShootLimits = field(default_factory=ShootLimits)
+    survey_points_m: tuple[tuple[float, float, float], ...] = spec(
+        DEFAULT_SURVEY_POINTS_M, Seq(Seq(Number(unit="m"), 3), min_length=1), "aim points of the survey views")
+    survey_standoff_m: float = spec(0.55, positive("m", 3.0), "camera distance of the survey views")
+    obstacle_radius_m: float = spec(0.35, non_negative("m", 5.0), "branch copies within this distance of the target "
+                                                                  "enter the IK")
+    obstacle_exclusion_m: float = spec(0.03, non_negative("m", 1.0), "... except those this close to the pick point "
+                                                                     "(the blades must reach it)")
+    leaf_obstacles: bool = spec(False, Flag(), "leaves (capsules along their longest side) join the IK's obstacles")
+    # Leaf-aware approach (docs/harvest.md "Leaf-aware approach turns"): with more than one turn the planner turns the
+    # approach axis about the stem to the first turn whose transfer and approach keep clear of the leaves and wood
+    # around the target (checked on sim.ik.ClearanceModel, not as IK constraints, so no pose becomes unreachable).
+    # Off by default: on fresh seeds 800-809 / 900-909 it took the targets with contacts from 25 to 21 but the
+    # contact events from 98 to 270 (the turned arm rubs longer where it does touch)
+    approach_turns_deg: tuple[float, ...] = spec((0.0,), Seq(Number(-90.0, 90.0, unit="deg"), min_length=1),
+                                                 "turns of the approach axis about the stem, tried in this order "
+                                                 "(0: from the arm base, always first; the scorer's reachability "
+                                                 "uses 0 alone), e.g. [0, 20, -20, 40, -40]")
+    approach_clearance_m: float = spec(0.03, non_negative("m", 0.5),
+                                       "the planner takes the first turn whose transfer and approach keep this far "
+                                       "from every leaf, twig and other stem (else the least intruding reachable "
+                                       "one); 0 = the first reachable turn")
+    approach_turn_extra_rad: float = spec(0.3, non_negative("rad", 10.0),
+                                          "a turn is not taken if its transfer turns a joint more than this beyond "
+                                          "turn 0's (a longer sweep through the canopy, a longer cycle)")
+    # base by default. `cutter` (nearest the cutter where it stands: shorter transfers) shortened the cycle by 0.03-0.07 s
+    # on fresh seeds 800-819, but harvested 114/122 against 120/123 at 3 m/s (oracle; 101 against 99 of 122 at 5 m/s,
+    # ECS-Tea 60/79 against 56/78 on 900-909): the same over all cells, below the 95 % target at 3 m/s
+    target_order: str = spec("base", OneOf(TARGET_ORDERS),
+                             "which reachable candidate is the next target: the one nearest the cutter where it "
+                             "stands (a short transfer), or the one nearest the arm base")
+    # servo by default: with the cut sensor it harvests as open-loop at 3 m/s and more at 5 m/s (oracle, seeds 700-709:
+    # 95.7 % both; 88.6 % against 67.1 %) and more with ECS-Tea at 3 m/s (seeds 600-619: 74.3 % against 71.4 %)
+    approach: str = spec("servo", OneOf(APPROACHES),
+                         "servo: camera in the loop through the approach, sway-predicted goal, the cut sensor's "
+                         "beams close the blades; or open-loop: approach the point fused at the observation, cut")
+    servo_revert_s: float = spec(0.05, non_negative("s"), "servo: time constant of the mean-reverting sway prediction "
+                                                          "over the time left to the cut (0 = the window mean)")
+    servo_window_m: float = spec(0.004, non_negative("m"), "servo: cut once the predicted pick point is this close ...")
+    servo_hold_max_s: float = spec(0.2, non_negative("s"), "... or this long after the approach path ends")
+    cut_retries: int = spec(1, integer(0, 5), "servo with the cut sensor: when the wait runs out with no stem in the "
+                                              "mouth the blades stay open, the arm backs off and observes and "
+                                              "approaches the target again, at most this many times (0: the blades "
+                                              "close anyway)")
+    # The sensed cut (docs/harvest.md "Sensed cut"): the camera is blind for the last 8 cm; the beams see the stem.
+    cut_sensor: bool = spec(True, Flag(), "servo: wait at the goal and close the blades when the arm's cut-sensor beams "
+                                          "(arm.cut_beam_*) see the stem in the mouth; an arm without beams cuts "
+                                          "as with false (servo_window_m, servo_hold_max_s)")
+    cut_sensor_window_m: tuple[float, float] = spec((-0.0045, 0.0015), Range(Number(-0.05, 0.05, unit="m")),
+                                                    "cut sensor: a beam meeting a surface this far (min, max) from the "
+                                                    "blade tips sees the stem in the mouth (negative: inside; the "
+                                                    "default puts a 3 mm stem's axis within 3 mm of the tips)")
+    cut_sensor_trigger_m: float = spec(0.0075, positive("m", 0.05), "cut sensor: beams this close to the blade axis "
+                                                                  "(across the mouth) trigger the cut; the outer ones "
+                                                                  "only steer")
+    cut_sensor_steer_m: tuple[float, float] = spec((-0.015, 0.02), Range(Number(-0.1, 0.1, unit="m")),
+                                                   "cut sensor: while it waits, the nearest surface a beam meets this "
+                                                   "far (min, max) from the blade tips is taken for the stem and the "
+                                                   "goal moves towards it ...")
+    cut_sensor_steer_gain: float = spec(0.3, fraction(), "... this share of the way per control tick (0 = no "
+                                                         "steering) ...")
+    cut_sensor_steer_max_m: float = spec(0.02, non_negative("m", 0.1), "... and at most this far from where the "
+                                                                       "servo aimed it")
+    cut_sensor_stem_width_m: float = spec(0.003, non_negative("m", 0.05), "cut sensor: adjacent beams that meet one "
+                                                                        "surface across more than this see a leaf, "
+                                                                        "not a stem (the beams are 3 mm apart: a "
+                                                                        "stem meets one or two)")
+    cut_sensor_latency_s: float = spec(0.002, non_negative("s", 1.0), "cut sensor: from the state the beams saw to the "
+                                                                      "close command (a photoelectric sensor's "
+                                                                      "response and the controller's)")
+    blade_close_s: float = spec(0.025, non_negative("s", 1.0), "cut sensor: from the close command to closed blades, "
+                                                               "where the cut is scored")
+    cut_sensor_wait_s: float = spec(0.4, non_negative("s", 5.0), "cut sensor: longest wait for the beams after the "
+                                                                 "approach path; then the blades close anyway")
+    reacquire_gate_m: float = spec(0.025, positive("m"), "re-acquisition gate around the survey's pick point in "
+                                                         "still air ...")
+    reacquire_gate_per_wind2_m: float = spec(0.0025, non_negative("m"), "... plus this times the squared wind speed "
+                                                                        "(drag, so sway, ~ U^2)")
+    # A shoot the survey placed twice (one view's depth on an occluding leaf puts it 3-8 cm nearer) is two candidates;
+    # once it is cut, the other one can only be a gate miss on a shoot that is gone. Seeds 900-909/1200-1209 at 3 m/s
+    # (ECS-Tea): 11 of the 14 gate misses were such twins, 1-27 mm from the cut shoot's fused pick point; every other
+    # later candidate was at least 110 mm from it (docs/harvest.md "Twin candidates of a cut shoot").
+    duplicate_gate_m: float = spec(0.03, non_negative("m"), "after a successful cut, the remaining survey candidates "
+                                                            "within this distance of the cut shoot's fused pick point "
+                                                            "are that shoot and are dropped (0 = keep them)")
+    ik: IKConfig = field(default_factory=IKConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (JSON friendly): the report's `config`, replayed by from_dict."""
+        return dataclasses.asdict(self)
+
+    def check(self) -> None:
+        """An ECS-Tea episode's refiner file exists (named before any scene is built)."""
+        if self.detector == "ecs-tea" and self.pick_refiner and not Path(self.pick_refiner).is_file():
+            raise ConfigError("pick_refiner", self.pick_refiner, 'no such file ("" turns the pick refiner off)')
+
+    @classmethod
+    def from_dict(cls, data: dict) -> EpisodeConfig:
+        """The inverse of to_dict (also after JSON); unknown keys are errors that name their dotted path."""
+        if isinstance(data, dict) and "pick_refiner" in data and data["pick_refiner"] is None:
+            data = {**data, "pick_refiner": ""}  # records from before the refiner was on stored 'off' as null
+        return config_from_dict(cls, data)
