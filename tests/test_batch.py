@@ -129,7 +129,9 @@ def _fake_record(key, seed, detector, wind, outcomes):
         ok = o == "ok"
         note = o[5:] if o.startswith("note:") else ""
         targets.append({"shoot_id": 1, "detected": not note, "pick_error_mm": None if note else 3.0,
-                        "cut": {"attempted": not note, "error_mm": 2.0 if ok else 15.0, "success": ok},
+                        "cut": {"attempted": not note, "error_mm": 2.0 if ok else 15.0, "success": ok,
+                                "along_stem_mm": None if note else (1.2 if ok else 12.0),
+                                "beside_stem_mm": None if note else (1.6 if ok else 9.0)},
                         "cycle_time_s": 2.0, "arm_tree_contacts": 0, "note": note})
     settings = {"seed": seed, "detector": detector, "wind_speed_mps": wind, "frames": 10, "threshold_m": 0.01,
                 "fusion": "adaptive", "approach": "open-loop"}
@@ -160,7 +162,14 @@ def test_summary_pools_targets_over_seeds_and_counts_outcomes(tmp_path):
     assert len(_rows(tmp_path / "targets.csv")) == 7
     assert "3/5" in (tmp_path / "summary.md").read_text()
     assert json.loads((tmp_path / "summary.json").read_text())["groups"][0]["harvest"]["trials"] == 5
-    for p in write_figures(summary, tmp_path):
+    # where the four attempted cuts at 3 m/s closed: three harvested (1.2 along, 1.6 beside), one missed (12, 9)
+    assert sorted(g3["cut_offsets_mm"]) == [[1.2, 1.6, True]] * 3 + [[12.0, 9.0, False]]
+    assert g3["missed_cuts"] == {"missed": 1, "along_stem": 1, "beside_stem": 0, "along_mm_median": 12.0,
+                                 "beside_mm_median": 9.0}
+    assert "1 mostly along the stem" in (tmp_path / "summary.md").read_text()
+    paths = write_figures(summary, tmp_path)
+    assert [p.name for p in paths] == ["harvest_vs_wind.png", "outcomes.png", "cut_offsets.png"]
+    for p in paths:
         img = cv2.imread(str(p))
         assert img is not None and img.shape[0] > 100 and img.std() > 5  # a picture, not a blank canvas
 
@@ -309,7 +318,7 @@ def test_a_batch_folder_holds_one_grids_tables_another_needs_overwrite(tmp_path,
     assert main([*common, "--seeds", "0"]) == 0
     tables = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     assert set(tables) == {"episodes.csv", "targets.csv", "summary.md", "summary.json", "harvest_vs_wind.png",
-                           "outcomes.png", "grid.json"}
+                           "outcomes.png", "cut_offsets.png", "grid.json"}
     assert main([*common, "--seeds", "0"]) == 0  # the same command resumes: nothing to run
     assert "1 already done, 0 to run" in capsys.readouterr().err
     assert main([*common, "--seeds", "1"]) == 2

@@ -132,6 +132,13 @@ def summarize(records: Sequence[dict]) -> list[dict]:
             "arm_tree_contacts": sum(r["report"]["metrics"]["arm_tree_contacts"] for r in done),
             "outcomes": dict(Counter(outcome(t) for t in targets).most_common()),
             "missed_cuts": missed_cut_split(targets),
+            # every attempted cut on a true shoot: [along, beside, harvested] (mm), for the cut_offsets figure
+            "cut_offsets_mm": [[round(t["cut"]["along_stem_mm"], 2), round(t["cut"]["beside_stem_mm"], 2),
+                                bool(t["cut"]["success"])] for t in attempted
+                               if t["cut"].get("along_stem_mm") is not None
+                               and t["cut"].get("beside_stem_mm") is not None],
+            "cut_tolerance_mm": next((1000 * r["report"]["config"]["cut_tolerance_m"] for r in done
+                                      if "cut_tolerance_m" in r["report"]["config"]), None),
             "errors": dict(Counter(r.get("error", "").split(":")[0] for r in recs if r["status"] != "done")),
         })
     return out

@@ -63,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 TABLES = ("episodes.csv", "targets.csv", "summary.md", "summary.json", "harvest_vs_wind.png", "outcomes.png",
-          "grid.json")
+          "cut_offsets.png", "grid.json")
 
 
 def check_grid(out: Path, keys: list[str], overwrite: bool) -> None:
