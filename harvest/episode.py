@@ -49,7 +49,7 @@ from harvest.episode_config import (
 )
 from harvest.metrics import cut_offset_mm
 from harvest.results import EpisodeResult, StationResult, TargetResult, cut_miss_note, shoot_parts_met
-from harvest.survey import Candidate, implausible_shoot, merge_candidates
+from harvest.survey import LEAF3_NODE, Candidate, implausible_shoot, merge_candidates
 from harvest.timing import StageTimer
 from perception.deproject import Intrinsics
 from perception.errors import ConfigError
@@ -72,19 +72,18 @@ from sim.ik import (
     joint_path,
     segment_point_distance,
 )
-from sim.keypoints import KEYPOINT_NAMES, PICK_INDEX
+from sim.keypoints import PICK_INDEX
 from sim.rotations import axis_rotation
 from sim.scene import Frame, Scene
 
 __all__ = [
-    "APPROACHES", "DEFAULT_SURVEY_POINTS_M", "MAX_TARGETS", "NODE_ABOVE_PICK", "OBSERVE_POSES", "TARGET_ORDERS",
+    "APPROACHES", "DEFAULT_SURVEY_POINTS_M", "MAX_TARGETS", "OBSERVE_POSES", "TARGET_ORDERS",
     "TRUTH_MATCH_M", "Episode", "EpisodeConfig", "EpisodeResult", "NullRecorder", "State", "StationResult",
     "TargetResult", "TimedRecorder", "cut_miss_note", "frame_truth", "run_episode", "shoot_parts_met", "twins_dropped",
 ]  # EpisodeConfig lives in harvest.episode_config, the results and the scorer's notes in harvest.results
 
 # The scorer's match (ground truth, scoring only): a candidate is the true shoot whose pick point lies this close.
 TRUTH_MATCH_M = 0.03
-NODE_ABOVE_PICK = KEYPOINT_NAMES.index("leaf3_node")  # the lower stem runs straight from the pick point to this node
 
 
 class State(enum.Enum):
@@ -314,7 +313,7 @@ class Episode:
         self.in_scope = []
         for i in np.flatnonzero(seen):
             kp = frames[0].truth.keypoints_world[i]
-            if self._plan(kp[PICK_INDEX], kp[PICK_INDEX - 1] - kp[PICK_INDEX], with_obstacles=False,
+            if self._plan(kp[PICK_INDEX], kp[LEAF3_NODE] - kp[PICK_INDEX], with_obstacles=False,
                           rng=score_rng) is not None:
                 self.in_scope.append(int(self.scene.shoot_ids[i]))
         self.survey_hits = {c.shoot_id_hint if c.shoot_id_hint is not None else
@@ -459,7 +458,7 @@ class Episode:
         if not np.isfinite(truth).all():  # not a shoot: nothing to compare with (stop() says so)
             return "out of reach"
         rng = np.random.default_rng(np.random.SeedSequence([self.config.ik.seed, 0x0A7E, self.frame_index]))
-        reachable = self._plan(truth[PICK_INDEX], truth[PICK_INDEX - 1] - truth[PICK_INDEX], rng=rng) is not None
+        reachable = self._plan(truth[PICK_INDEX], truth[LEAF3_NODE] - truth[PICK_INDEX], rng=rng) is not None
         return ("fused pick point out of reach (the true one is reachable: a localization error)" if reachable
                 else "out of reach (the true pick point is unreachable too)")
 
@@ -558,7 +557,7 @@ class Episode:
         if why:
             res.rejected = True
             return stop(f"not cut, not a tea shoot by its 3-D size ({why})")
-        stem = loc.keypoints_world[PICK_INDEX - 1] - pick
+        stem = loc.keypoints_world[LEAF3_NODE] - pick
         stem = stem if np.isfinite(stem).all() and np.linalg.norm(stem) > 1e-4 else None
         # the turn the arm stands on first (so the approach does not swing round), with or without the fused stem;
         # then the base's
@@ -597,10 +596,9 @@ class Episode:
         res.target_contact_events = [f"{phase}:{self._geom_name(a)}/{self._geom_name(b)}"
                                      for phase, a, b in self.controller.target_contact_log[tlog0:]]
         if gi is not None:
-            truth = sc.keypoints_world()[gi]
-            res.cut_error_mm = float(np.linalg.norm(self.controller.cutter_pos() - truth[PICK_INDEX]) * 1000)
-            res.cut_along_stem_mm, res.cut_beside_stem_mm = cut_offset_mm(self.controller.cutter_pos(),
-                                                                          truth[PICK_INDEX], truth[NODE_ABOVE_PICK])
+            truth, cutter = sc.keypoints_world()[gi], self.controller.cutter_pos()
+            res.cut_error_mm = float(np.linalg.norm(cutter - truth[PICK_INDEX]) * 1000)
+            res.cut_along_stem_mm, res.cut_beside_stem_mm = cut_offset_mm(cutter, truth[PICK_INDEX], truth[LEAF3_NODE])
             res.cut_success = res.cut_error_mm <= cfg.cut_tolerance_m * 1000
             if not res.cut_success:
                 res.note = cut_miss_note(res.cut_error_mm, res.pick_error_mm, cfg.localization_tolerance_m * 1000,

@@ -89,13 +89,19 @@ def _rate(k: int, n: int) -> dict:
             "ci95": [None if math.isnan(lo) else lo, None if math.isnan(hi) else hi]}
 
 
-def missed_cut_split(targets: list[dict]) -> dict:
-    """The missed cuts on true shoots split by where the blades closed (report `cut.along_stem_mm` /
-    `beside_stem_mm`): mostly along the stem (|along| > beside: the stem in the mouth, the height wrong) or mostly
-    beside it; with the medians of |along| and beside over all of them (mm, None without such cuts)."""
-    offs = [(abs(t["cut"]["along_stem_mm"]), t["cut"]["beside_stem_mm"]) for t in targets
-            if t["cut"]["attempted"] and not t["cut"]["success"] and t["cut"].get("along_stem_mm") is not None
+def cut_offsets(targets: list[dict]) -> list[tuple[float, float, bool]]:
+    """(along, beside, harvested) in mm of every attempted cut whose offsets the report holds (report
+    `cut.along_stem_mm` / `beside_stem_mm`: cuts on true shoots)."""
+    return [(t["cut"]["along_stem_mm"], t["cut"]["beside_stem_mm"], bool(t["cut"]["success"])) for t in targets
+            if t["cut"]["attempted"] and t["cut"].get("along_stem_mm") is not None
             and t["cut"].get("beside_stem_mm") is not None]
+
+
+def missed_cut_split(targets: list[dict]) -> dict:
+    """The missed cuts on true shoots split by where the blades closed: mostly along the stem (|along| > beside:
+    the stem in the mouth, the height wrong) or mostly beside it; with the medians of |along| and beside over all
+    of them (mm, None without such cuts)."""
+    offs = [(abs(a), b) for a, b, ok in cut_offsets(targets) if not ok]
     return {"missed": len(offs), "along_stem": sum(a > b for a, b in offs), "beside_stem": sum(a <= b for a, b in offs),
             "along_mm_median": statistics.median(a for a, _ in offs) if offs else None,
             "beside_mm_median": statistics.median(b for _, b in offs) if offs else None}
@@ -133,10 +139,7 @@ def summarize(records: Sequence[dict]) -> list[dict]:
             "outcomes": dict(Counter(outcome(t) for t in targets).most_common()),
             "missed_cuts": missed_cut_split(targets),
             # every attempted cut on a true shoot: [along, beside, harvested] (mm), for the cut_offsets figure
-            "cut_offsets_mm": [[round(t["cut"]["along_stem_mm"], 2), round(t["cut"]["beside_stem_mm"], 2),
-                                bool(t["cut"]["success"])] for t in attempted
-                               if t["cut"].get("along_stem_mm") is not None
-                               and t["cut"].get("beside_stem_mm") is not None],
+            "cut_offsets_mm": [[round(a, 2), round(b, 2), ok] for a, b, ok in cut_offsets(attempted)],
             "cut_tolerance_mm": next((1000 * r["report"]["config"]["cut_tolerance_m"] for r in done
                                       if "cut_tolerance_m" in r["report"]["config"]), None),
             "errors": dict(Counter(r.get("error", "").split(":")[0] for r in recs if r["status"] != "done")),
