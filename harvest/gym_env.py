@@ -23,6 +23,7 @@ from gymnasium import spaces
 import sim  # noqa: F401, I001  (MUJOCO_GL before mujoco)
 from harvest.controller import ArmController
 from harvest.episode import Episode, EpisodeConfig
+from harvest.survey import LEAF3_NODE
 from perception.checks import Checked, OneOf, integer, non_negative, positive, spec
 from perception.errors import ConfigError
 from sim.arm import describe_arm
@@ -155,7 +156,7 @@ class HarvestEnv(gym.Env):
         """Shoots whose observation, pre-cut and cut poses the episode's planner reaches (its scoring rule)."""
         rng = np.random.default_rng(np.random.SeedSequence([self.scene.config.seed, 0x6E7]))  # not the arm's
         kp = self.scene.keypoints_world()
-        return [i for i in range(len(kp)) if self.episode._plan(kp[i, PICK_INDEX], kp[i, PICK_INDEX - 1] - kp[i, PICK_INDEX],
+        return [i for i in range(len(kp)) if self.episode._plan(kp[i, PICK_INDEX], kp[i, LEAF3_NODE] - kp[i, PICK_INDEX],
                                                               with_obstacles=False, rng=rng) is not None]
 
     def _cut(self) -> dict:

@@ -139,6 +139,30 @@ def test_training_learns_the_pick_mark_and_is_seeded(tmp_path: Path) -> None:
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_hop_displacements_run_along_the_stem_and_leave_old_recipes_alone() -> None:
+    """A hop draw moves the crop centre along the true pick-to-leaf3-node vector by at most hop_span of it (with no
+    jitter it is parallel to the vector, to the rounding); hop_fraction 0 draws exactly what it drew before."""
+    from perception.train.refine import RefineTrainConfig, displacements
+
+    stem = np.tile([[3.0, -12.0]], (400, 1))  # up the stem, 12.4 px
+    hop = RefineTrainConfig(data=("x",), jitter_px=0.0, wide_jitter_px=0.0, hop_fraction=1.0, hop_span=2.0,
+                            max_offset_px=40.0)
+    d = displacements(np.random.default_rng(1), 400, hop, stem).astype(float)
+    u = stem[0] / np.linalg.norm(stem[0])
+    along, beside = d @ u, np.abs(d[:, 0] * u[1] - d[:, 1] * u[0])
+    assert beside.max() <= np.sqrt(0.5) + 1e-9  # rounding to whole pixels only
+    assert np.abs(along).max() <= 2.0 * np.linalg.norm(stem[0]) + 1.0
+    assert (along > 12).sum() > 50 and (along < -12).sum() > 50  # both ways, beyond one node spacing
+    capped = displacements(np.random.default_rng(1), 400, RefineTrainConfig(
+        data=("x",), hop_fraction=1.0, hop_span=8.0, max_offset_px=20.0), stem * 4)
+    assert np.linalg.norm(capped, axis=1).max() <= 20.0 + 1.0
+    old = RefineTrainConfig(data=("x",))
+    assert np.array_equal(displacements(np.random.default_rng(2), 50, old),
+                          displacements(np.random.default_rng(2), 50, old, stem[:50]))
+    with pytest.raises(ConfigError, match="stem"):
+        displacements(np.random.default_rng(1), 4, hop)
+
+
 def test_the_detector_runs_the_second_stage_when_asked(tmp_path: Path) -> None:
     """make_detector('ecs-tea', refiner=FILE): every detection's refined keypoints come from the refiner (a flat one
     answers its crop's centre, round(pick) - 0.5), the others and the scores stay the detector's."""

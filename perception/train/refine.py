@@ -5,8 +5,10 @@
 * **Crops**: every labelled shoot whose pick point is labelled (v != 0) and whose box side sqrt(w h) is at least
   `min_side_px` gives one crop per epoch, cut from the full-resolution image around its true pick point displaced
   by a simulated detector error: per axis N(0, `jitter_px`), and with probability `wide_fraction` N(0,
-  `wide_jitter_px`) instead, the displacement capped at `max_offset_px`. The targets are the refined keypoints'
-  true positions in crop pixels; those with v = 0 or outside the crop do not count.
+  `wide_jitter_px`) instead; with probability `hop_fraction` the true stem's pick-to-leaf3-node vector times
+  U(-`hop_span`, `hop_span`) is added (a pick keypoint that landed on a stem node, up or down the stem: the
+  one-stage model's commonest large error); the displacement capped at `max_offset_px`. The targets are the
+  refined keypoints' true positions in crop pixels; those with v = 0 or outside the crop do not count.
 * **Augmentation** (training only): horizontal flip (no keypoint has a mirror twin), brightness x U(0.7, 1.3),
   per-channel gain N(1, 0.08), Gaussian pixel noise of std U(0, 4) levels.
 * **Loss**: the distance between the soft-argmax position and the truth (crop pixels) plus the cross-entropy of
@@ -33,7 +35,7 @@ import torch
 from perception.checks import Checked, Flag, Maybe, Number, Seq, Text, fraction, integer, spec
 from perception.data.errors import DatasetError
 from perception.errors import ConfigError
-from perception.keypoints import PICK_INDEX
+from perception.keypoints import KEYPOINT_NAMES, PICK_INDEX
 from perception.model.refiner import RefinerNet, cell_centres, soft_argmax
 from perception.refiner import CROP_PX, KEYPOINTS, STEM_KEYPOINTS, RefinerConfig, crop_origin, crops_tensor, cut_crops
 from perception.train.dataset import dataset_roots, load_split
@@ -41,6 +43,7 @@ from perception.train.weights import save_refiner
 
 HEATMAP_SIGMA_PX = 2.0  # Gaussian target of the heatmap term (crop px; one heatmap cell is 2 px)
 HEATMAP_WEIGHT = 1.0
+LEAF3_INDEX = KEYPOINT_NAMES.index("leaf3_node")  # the stem node above the pick point (hop displacements)
 
 
 @dataclass(frozen=True)
@@ -58,7 +61,11 @@ class RefineTrainConfig(Checked):
     jitter_px: float = spec(6.0, Number(0.0, 256.0, unit="px"), "std per axis of the simulated detector error")
     wide_jitter_px: float = spec(14.0, Number(0.0, 256.0, unit="px"), "... the std of the wide draws")
     wide_fraction: float = spec(0.2, fraction(), "share of wide draws")
-    max_offset_px: float = spec(32.0, Number(0.0, 256.0, unit="px"), "cap on the simulated error")
+    hop_fraction: float = spec(0.0, fraction(), "share of draws also moved along the true stem by a multiple of the "
+                                                "pick-to-leaf3-node vector")
+    hop_span: float = spec(2.0, Number(0.0, 8.0), "... that multiple is drawn from U(-hop_span, hop_span)")
+    max_offset_px: float = spec(32.0, Number(0.0, 256.0, unit="px"), "cap on the simulated error (the weights' "
+                                                                      "max_shift_px is the larger of it and 32)")
     min_side_px: float = spec(24.0, Number(0.0, 4096.0, unit="px"), "shoots with a smaller box side sqrt(w h) are "
                                                                     "not used")
     seed: int = spec(0, integer(0), "seed of initialisation, displacements and augmentation")
@@ -72,7 +79,8 @@ class RefineTrainConfig(Checked):
             raise ConfigError("max_offset_px", self.max_offset_px, f"must be below half the crop ({self.crop_px / 2:g} px)")
 
     def refiner_config(self) -> RefinerConfig:
-        return RefinerConfig(crop_px=self.crop_px, keypoints=tuple(self.keypoints), width=self.width)
+        return RefinerConfig(crop_px=self.crop_px, keypoints=tuple(self.keypoints), width=self.width,
+                             max_shift_px=max(self.max_offset_px, RefinerConfig.max_shift_px))
 
 
 @dataclass
@@ -82,6 +90,7 @@ class CropSet:
     patches: np.ndarray  # (n, P, P, 3) uint8, P = crop + 2 * margin, centred on the rounded true pick point
     targets: np.ndarray  # (n, K, 2) refined keypoints in patch pixels
     valid: np.ndarray  # (n, K) bool: labelled (v != 0)
+    stem: np.ndarray  # (n, 2) the true pick point -> leaf3 node vector (px)
     margin: int
 
     def __len__(self) -> int:
@@ -94,7 +103,7 @@ def crop_set(roots: tuple[Path, ...], split: str, config: RefineTrainConfig) -> 
     margin = int(math.ceil(config.max_offset_px)) + 1
     size = rc.crop_px + 2 * margin
     idx = rc.indices
-    patches, targets, valid = [], [], []
+    patches, targets, valid, stem = [], [], [], []
     for root in roots:
         for sample in load_split(root, split, config.limit):
             for inst in sample.instances:
@@ -105,17 +114,27 @@ def crop_set(roots: tuple[Path, ...], split: str, config: RefineTrainConfig) -> 
                 patches.append(cut_crops(sample.image, origin, size)[0])
                 targets.append(inst.keypoints[idx] - origin)
                 valid.append(inst.visibility[idx] != 0)
+                stem.append(inst.keypoints[LEAF3_INDEX] - inst.keypoints[PICK_INDEX])
     if not patches:
         raise DatasetError(f"{', '.join(map(str, roots))}: no shoot in the {split!r} split has a labelled pick point "
                            f"and a box side of at least {config.min_side_px:g} px")
-    return CropSet(np.stack(patches), np.asarray(targets, np.float32), np.asarray(valid), margin)
+    return CropSet(np.stack(patches), np.asarray(targets, np.float32), np.asarray(valid),
+                   np.nan_to_num(np.asarray(stem, np.float64)), margin)
 
 
-def displacements(rng: np.random.Generator, n: int, config: RefineTrainConfig) -> np.ndarray:
-    """(n, 2) integer simulated detector errors (px)."""
+def displacements(rng: np.random.Generator, n: int, config: RefineTrainConfig, stem: np.ndarray | None = None
+                  ) -> np.ndarray:
+    """(n, 2) integer simulated detector errors (px); `stem` (n, 2), the true pick-to-leaf3-node vectors, is
+    needed when config.hop_fraction > 0 (no extra draws otherwise: old recipes give the same errors)."""
     wide = rng.random(n) < config.wide_fraction
     std = np.where(wide, config.wide_jitter_px, config.jitter_px)[:, None]
     d = rng.normal(size=(n, 2)) * std
+    if config.hop_fraction > 0:
+        if stem is None or len(stem) != n:
+            raise ConfigError("hop_fraction", config.hop_fraction, "needs the crops' stem vectors")
+        hop = rng.random(n) < config.hop_fraction
+        scale = rng.uniform(-config.hop_span, config.hop_span, n)
+        d = d + np.where(hop, scale, 0.0)[:, None] * stem
     r = np.linalg.norm(d, axis=1, keepdims=True)
     d = np.where(r > config.max_offset_px, d * config.max_offset_px / np.maximum(r, 1e-9), d)
     return np.round(d).astype(np.int64)
@@ -167,7 +186,7 @@ def evaluate_crops(net: RefinerNet, cs: CropSet, config: RefineTrainConfig, batc
     was = net.training
     net.eval()
     rng = np.random.default_rng(0)
-    shift = displacements(rng, len(cs), config)
+    shift = displacements(rng, len(cs), config, cs.stem)
     errors, masks = [], []
     for s in range(0, len(cs), batch):
         index = np.arange(s, min(s + batch, len(cs)))
@@ -215,7 +234,7 @@ def train_refiner(config: RefineTrainConfig, progress: bool = True) -> dict:
     for epoch in range(1, c.epochs + 1):
         rng = np.random.default_rng([c.seed, epoch])
         order = rng.permutation(len(train_set))
-        shift = displacements(rng, len(train_set), c)
+        shift = displacements(rng, len(train_set), c, train_set.stem)
         te, losses = time.perf_counter(), []
         for s in range(0, len(order), c.batch):
             index = order[s:s + c.batch]
