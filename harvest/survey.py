@@ -13,9 +13,9 @@ import numpy as np
 
 from perception.checks import Checked, pair, spec
 from perception.detector import Detection
+from perception.keypoints import LEAF3_NODE
 from sim.keypoints import KEYPOINT_NAMES, PICK_INDEX
 
-LEAF3_NODE = PICK_INDEX - 1  # keypoint above the pick point along the stem
 LEAF2_NODE = KEYPOINT_NAMES.index("leaf2_node")
 BUD_TIP = KEYPOINT_NAMES.index("bud_tip")
 

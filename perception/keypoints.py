@@ -13,6 +13,7 @@ KEYPOINT_NAMES: tuple[str, ...] = (
 )
 NUM_KEYPOINTS = len(KEYPOINT_NAMES)
 PICK_INDEX = KEYPOINT_NAMES.index("pick_point")
+LEAF3_NODE = KEYPOINT_NAMES.index("leaf3_node")  # the stem node above the pick point
 
 # Stem from bud to pick point, plus each leaf's tip to its node (0-based indices).
 SKELETON: tuple[tuple[int, int], ...] = (

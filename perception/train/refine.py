@@ -35,7 +35,7 @@ import torch
 from perception.checks import Checked, Flag, Maybe, Number, Seq, Text, fraction, integer, spec
 from perception.data.errors import DatasetError
 from perception.errors import ConfigError
-from perception.keypoints import KEYPOINT_NAMES, PICK_INDEX
+from perception.keypoints import LEAF3_NODE, PICK_INDEX
 from perception.model.refiner import RefinerNet, cell_centres, soft_argmax
 from perception.refiner import CROP_PX, KEYPOINTS, STEM_KEYPOINTS, RefinerConfig, crop_origin, crops_tensor, cut_crops
 from perception.train.dataset import dataset_roots, load_split
@@ -43,7 +43,6 @@ from perception.train.weights import save_refiner
 
 HEATMAP_SIGMA_PX = 2.0  # Gaussian target of the heatmap term (crop px; one heatmap cell is 2 px)
 HEATMAP_WEIGHT = 1.0
-LEAF3_INDEX = KEYPOINT_NAMES.index("leaf3_node")  # the stem node above the pick point (hop displacements)
 
 
 @dataclass(frozen=True)
@@ -114,7 +113,7 @@ def crop_set(roots: tuple[Path, ...], split: str, config: RefineTrainConfig) -> 
                 patches.append(cut_crops(sample.image, origin, size)[0])
                 targets.append(inst.keypoints[idx] - origin)
                 valid.append(inst.visibility[idx] != 0)
-                stem.append(inst.keypoints[LEAF3_INDEX] - inst.keypoints[PICK_INDEX])
+                stem.append(inst.keypoints[LEAF3_NODE] - inst.keypoints[PICK_INDEX])
     if not patches:
         raise DatasetError(f"{', '.join(map(str, roots))}: no shoot in the {split!r} split has a labelled pick point "
                            f"and a box side of at least {config.min_side_px:g} px")
