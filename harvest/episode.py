@@ -49,7 +49,7 @@ from harvest.episode_config import (
 )
 from harvest.metrics import cut_offset_mm
 from harvest.results import EpisodeResult, StationResult, TargetResult, cut_miss_note, shoot_parts_met
-from harvest.survey import LEAF3_NODE, Candidate, implausible_shoot, merge_candidates
+from harvest.survey import LEAF3_NODE, Candidate, implausible_shoot, merge_candidates, shoot_distance_m
 from harvest.timing import StageTimer
 from perception.deproject import Intrinsics
 from perception.errors import ConfigError
@@ -121,14 +121,20 @@ class TimedRecorder:
         return timed
 
 
-def twins_dropped(cands: list[Candidate], cut_pick_world: np.ndarray, gate_m: float) -> list[Candidate]:
-    """The candidates left once the shoot whose fused pick point is `cut_pick_world` has been cut: those within
-    `gate_m` of it are that shoot (a second survey placement of it) and are dropped; all kept if the point is
-    unknown."""
-    p = np.asarray(cut_pick_world, float)
-    if not np.isfinite(p).all():
-        return list(cands)
-    return [c for c in cands if not float(np.linalg.norm(c.pick_world - p)) < gate_m]
+def twins_dropped(cands: list[Candidate], cut_keypoints_world: np.ndarray, gate_m: float,
+                  shoot_gate_m: float = 0.0) -> list[Candidate]:
+    """The candidates left once the shoot whose fused keypoints are `cut_keypoints_world` (8, 3) has been cut:
+    those whose pick point lies within `gate_m` of its fused pick point, or whose keypoints lie a median
+    `shoot_distance_m` within `shoot_gate_m` of its fused keypoints, are that shoot (a second survey placement of
+    it) and are dropped; a test whose points are unknown drops nothing."""
+    kp = np.asarray(cut_keypoints_world, float)
+    p = kp[PICK_INDEX]
+
+    def twin(c: Candidate) -> bool:
+        near = bool(np.isfinite(p).all()) and float(np.linalg.norm(c.pick_world - p)) < gate_m
+        return near or shoot_distance_m(c.keypoints_world, kp) < shoot_gate_m  # NaN < x is False
+
+    return [c for c in cands if not twin(c)]
 
 
 def frame_truth(context: Mapping) -> list[dict]:
@@ -678,8 +684,8 @@ class Episode:
             else:
                 attempts += 1
             results.append(r)
-            if r.cut_success and cfg.duplicate_gate_m > 0:
-                kept = twins_dropped(cands, r.keypoints_est_world_m[PICK_INDEX], cfg.duplicate_gate_m)
+            if r.cut_success and (cfg.duplicate_gate_m > 0 or cfg.duplicate_shoot_gate_m > 0):
+                kept = twins_dropped(cands, r.keypoints_est_world_m, cfg.duplicate_gate_m, cfg.duplicate_shoot_gate_m)
                 duplicates += len(cands) - len(kept)
                 cands[:] = kept
             self.progress("target", {"shoot_id": r.shoot_id, "pick_error_mm": r.pick_error_mm,

@@ -168,6 +168,13 @@ class EpisodeConfig(Checked):
     duplicate_gate_m: float = spec(0.03, non_negative("m"), "after a successful cut, the remaining survey candidates "
                                                             "within this distance of the cut shoot's fused pick point "
                                                             "are that shoot and are dropped (0 = keep them)")
+    # The other kind of twin (session 16): one view put the pick point a stem node or two off (30-80 mm) while the
+    # rest of the shoot sat on it. Survey-only replay of seeds 1600-1609/2100-2109 at 3 m/s (ECS-Tea): 11 such
+    # pairs in 317 candidates, each a median 5-23 mm from its true shoot's keypoints; two different true shoots of
+    # those 20 trees lie a median 115 mm or more apart (280 shoots).
+    duplicate_shoot_gate_m: float = spec(0.05, non_negative("m"), "... or whose keypoints lie a median this close to "
+                                                                  "the cut shoot's fused keypoints (0 = pick point "
+                                                                  "only)")
     ik: IKConfig = field(default_factory=IKConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
 

@@ -45,6 +45,15 @@ def implausible_shoot(keypoints_world: np.ndarray, limits: ShootLimits = ShootLi
     return ""
 
 
+def shoot_distance_m(a_world: np.ndarray, b_world: np.ndarray) -> float:
+    """Median over the keypoints known in both of the distances between two shoots' world keypoints (8, 3) (m;
+    NaN when none is known in both): small for two estimates of one shoot even where one keypoint of one of them
+    is far off (a survey pick point placed a stem node away)."""
+    d = np.linalg.norm(np.asarray(a_world, float) - np.asarray(b_world, float), axis=-1)
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else float("nan")
+
+
 @dataclass(eq=False)
 class Candidate:
     """A shoot seen in the survey: world keypoints (NaN unknown), detector score and pick-point confidence."""
