@@ -10,8 +10,9 @@ next to it (`RefinerConfig.keypoints`) with `perception.model.refiner.RefinerNet
     Predictor(weights, refiner=refiner)            # the detector with the second stage (EcsTeaDetector(refiner=...))
 
 Crops are cut at integer offsets, so a crop pixel is an original pixel (no resampling); outside the image the border
-pixels are repeated. A refined point that moved farther than `max_shift_px` from the detector's is not trusted
-(the detector's point is kept).
+pixels are repeated. With `context_px` the network also gets a wider crop on the same centre averaged down to the
+crop's size (`downsample`), as in its training. A refined point that moved farther than `max_shift_px` from the
+detector's is not trusted (the detector's point is kept).
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ from perception.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PICK_INDEX
 from perception.model.refiner import RefinerNet
 from perception.train.weights import REFINER_NAME, load_state, read_refiner
 
-__all__ = ["DEFAULT_REFINER_WEIGHTS", "REFINER_NAME", "PickRefiner", "RefinerConfig", "crop_origin", "cut_crops"]
+__all__ = ["DEFAULT_REFINER_WEIGHTS", "REFINER_NAME", "PickRefiner", "RefinerConfig", "crop_origin", "cut_crops",
+           "downsample"]
 
 STEM_KEYPOINTS = ("leaf2_node", "leaf3_node", "pick_point")
 CROP_PX = Number(32, 512, integer=True, multiple=8, unit="px")  # three stride-2 stages
@@ -47,10 +49,21 @@ class RefinerConfig(Checked):
     width: int = spec(24, integer(8, 128), "channels of the network's first stage")
     max_shift_px: float = spec(32.0, positive("px"), "a refined point farther than this from the detector's is not "
                                                      "trusted (the detector's is kept)")
+    context_px: int = spec(0, Number(0, 4096, integer=True, unit="px"),
+                           "side of a wider crop on the same centre, averaged down to crop_px, that the network also "
+                           "sees (0 = none; else 2 to 8 times crop_px)")
 
     def check(self) -> None:
         if len(set(self.keypoints)) != len(self.keypoints):
             raise ConfigError("refiner.keypoints", self.keypoints, "must not name a keypoint twice")
+        if self.context_px and (self.context_px % self.crop_px or not 2 <= self.context_px // self.crop_px <= 8):
+            raise ConfigError("refiner.context_px", self.context_px,
+                              f"must be 0 or 2 to 8 times crop_px ({self.crop_px})")
+
+    @property
+    def context(self) -> int:
+        """How many original pixels one pixel of the wide view averages per side (0: no wide view)."""
+        return self.context_px // self.crop_px
 
     @property
     def indices(self) -> np.ndarray:
@@ -88,8 +101,14 @@ def cut_crops(rgb: np.ndarray, origins: np.ndarray, crop_px: int) -> np.ndarray:
     return out
 
 
+def downsample(crops: np.ndarray, factor: int) -> np.ndarray:
+    """(n, fS, fS, 3) uint8 -> (n, S, S, 3) float32: the mean of each factor x factor block (area averaging)."""
+    n, h, w, c = crops.shape
+    return crops.reshape(n, h // factor, factor, w // factor, factor, c).mean((2, 4), dtype=np.float32)
+
+
 def crops_tensor(crops: np.ndarray) -> torch.Tensor:
-    """(n, S, S, 3) uint8 -> float (n, 3, S, S) in [0, 1]."""
+    """(n, S, S, 3) uint8 (or float in 0-255) -> float (n, 3, S, S) in [0, 1]."""
     return torch.from_numpy(np.ascontiguousarray(crops.transpose(0, 3, 1, 2))).float().div_(255.0)
 
 
@@ -109,7 +128,7 @@ class PickRefiner:
             cfg = RefinerConfig.from_dict(config)
         except (ConfigError, TypeError) as exc:
             raise WeightsError(path, f"its refiner config {config!r} is not usable: {exc}") from None
-        net = RefinerNet(len(cfg.keypoints), cfg.width)
+        net = RefinerNet(len(cfg.keypoints), cfg.width, cfg.context)
         load_state(net, state, path)
         return cls(net.eval().fuse(), cfg, meta)
 
@@ -126,9 +145,10 @@ class PickRefiner:
         centre = kp[:, PICK_INDEX, :2]
         if not np.isfinite(centre).all():
             raise ConfigError("keypoints", "non-finite pick point", "the refiner needs every shoot's pick (x, y)")
-        s = self.config.crop_px
+        s, c = self.config.crop_px, self.config.context_px
         origins = crop_origin(centre, s)
-        xy = self.net(crops_tensor(cut_crops(rgb, origins, s))).double().numpy() + origins[:, None, :]
+        wide = crops_tensor(downsample(cut_crops(rgb, crop_origin(centre, c), c), c // s)) if c else None
+        xy = self.net(crops_tensor(cut_crops(rgb, origins, s)), wide).double().numpy() + origins[:, None, :]
         idx = self.config.indices
         moved = np.linalg.norm(xy - kp[:, idx, :2], axis=-1) <= self.config.max_shift_px
         kp[:, idx, :2] = np.where(moved[..., None], xy, kp[:, idx, :2])

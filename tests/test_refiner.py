@@ -48,7 +48,7 @@ def test_soft_argmax_follows_a_peaked_heatmap() -> None:
     net = _uniform_net(1)
     peak = torch.full((1, 1, 16, 16), -30.0)
     peak[0, 0, 5, 9] = 30.0  # cell (row 5, column 9) covers crop pixels x 18-19, y 10-11
-    net.heatmaps = lambda x: peak.expand(len(x), -1, -1, -1)
+    net.heatmaps = lambda x, wide=None: peak.expand(len(x), -1, -1, -1)
     assert torch.allclose(net(torch.rand(1, 3, 32, 32)), torch.tensor([[[18.5, 10.5]]]), atol=1e-3)
 
 
@@ -234,3 +234,49 @@ def test_the_oracle_episode_never_refines() -> None:
     assert isinstance(ecs.localizer.detector.predictor.refiner, PickRefiner)
     off = Episode(EpisodeConfig(scene=scene_cfg, pick_refiner=""), scene=scene)
     assert off.refiner is None and off.localizer.detector.predictor.refiner is None
+
+
+def test_downsample_is_the_block_mean() -> None:
+    from perception.refiner import downsample
+
+    crops = np.arange(2 * 6 * 6 * 3, dtype=np.uint8).reshape(2, 6, 6, 3)
+    out = downsample(crops, 3)
+    assert out.shape == (2, 2, 2, 3)
+    assert out[1, 0, 1, 2] == pytest.approx(crops[1, 0:3, 3:6, 2].astype(float).mean())
+
+
+def test_a_wide_view_refiner_sees_at_run_time_what_it_was_trained_on(tmp_path: Path) -> None:
+    """The training crops' wide view (no augmentation, no shift) is the run-time refiner's: the context_px crop on
+    the rounded pick point averaged down; its file round-trips; a bad context_px names the field."""
+    from perception.refiner import crops_tensor, downsample
+    from perception.train.dataset import load_split
+    from perception.train.refine import RefineTrainConfig, batch_crops, crop_set
+
+    data = _marked_dataset(tmp_path / "ds", 4, 1)
+    cfg = RefineTrainConfig(data=(str(data),), crop_px=32, context_px=64, keypoints=("pick_point",), width=8,
+                            max_offset_px=4.0, min_side_px=0.0)
+    cs = crop_set((data,), "train", cfg)
+    crops, wide, tgt, mask = batch_crops(cs, np.arange(len(cs)), np.zeros((len(cs), 2), np.int64), cfg)
+    samples = [(s.image, inst.keypoints[PICK_INDEX]) for s in load_split(data, "train")
+               for inst in s.instances if inst.visibility[PICK_INDEX]]
+    assert len(samples) == len(cs) and wide is not None and wide.shape == crops.shape == (len(cs), 3, 32, 32)
+    for i, (image, pick) in enumerate(samples):
+        c = cut_crops(image, crop_origin(pick[None], 64), 64)
+        assert torch.allclose(wide[i], crops_tensor(downsample(c, 2))[0])
+        assert torch.equal(crops[i], crops_tensor(cut_crops(image, crop_origin(pick[None], 32), 32))[0])
+        np.testing.assert_allclose(tgt[i, 0].numpy(), pick - crop_origin(pick[None], 32)[0], atol=1e-4)
+    net = RefinerNet(1, 8, context=2).eval()
+    with pytest.raises(ValueError, match="wide"):
+        net(crops)
+    rc = cfg.refiner_config()
+    path = save_refiner(net, rc.to_dict(), tmp_path / "w.pt")
+    loaded = PickRefiner.load(path)
+    assert loaded.config.context_px == 64 and loaded.config.context == 2
+    kp = np.zeros((1, 8, 3))
+    kp[0, :, :2] = samples[0][1]
+    with torch.no_grad():
+        want = net(crops[:1], wide[:1]).numpy()[0, 0] + crop_origin(samples[0][1][None], 32)[0]
+    np.testing.assert_allclose(loaded.refine(samples[0][0], kp)[0, PICK_INDEX, :2], want, atol=0.1)
+    with pytest.raises(ConfigError) as err:
+        RefinerConfig(crop_px=32, context_px=40)
+    assert err.value.field == "refiner.context_px"

@@ -11,7 +11,7 @@ from perception.train.refine import RefineTrainConfig
 
 RUN_FILES = ("best.pt", "refiner.pt", "results.csv")
 FLAGS = ("epochs", "batch", "lr0", "crop_px", "width", "jitter_px", "wide_jitter_px", "wide_fraction",
-         "hop_fraction", "hop_span", "max_offset_px", "min_side_px", "seed", "threads", "limit")
+         "hop_fraction", "hop_span", "max_offset_px", "context_px", "min_side_px", "seed", "threads", "limit")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

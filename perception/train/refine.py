@@ -9,6 +9,8 @@
   U(-`hop_span`, `hop_span`) is added (a pick keypoint that landed on a stem node, up or down the stem: the
   one-stage model's commonest large error); the displacement capped at `max_offset_px`. The targets are the
   refined keypoints' true positions in crop pixels; those with v = 0 or outside the crop do not count.
+* **The wide view** (`context_px` > 0): the context_px-side crop on the same displaced centre, averaged down to
+  crop_px (`perception.refiner.downsample`), as the refiner cuts it at run time.
 * **Augmentation** (training only): horizontal flip (no keypoint has a mirror twin), brightness x U(0.7, 1.3),
   per-channel gain N(1, 0.08), Gaussian pixel noise of std U(0, 4) levels.
 * **Loss**: the distance between the soft-argmax position and the truth (crop pixels) plus the cross-entropy of
@@ -37,7 +39,16 @@ from perception.data.errors import DatasetError
 from perception.errors import ConfigError
 from perception.keypoints import LEAF3_NODE, PICK_INDEX
 from perception.model.refiner import RefinerNet, cell_centres, soft_argmax
-from perception.refiner import CROP_PX, KEYPOINTS, STEM_KEYPOINTS, RefinerConfig, crop_origin, crops_tensor, cut_crops
+from perception.refiner import (
+    CROP_PX,
+    KEYPOINTS,
+    STEM_KEYPOINTS,
+    RefinerConfig,
+    crop_origin,
+    crops_tensor,
+    cut_crops,
+    downsample,
+)
 from perception.train.dataset import dataset_roots, load_split
 from perception.train.weights import save_refiner
 
@@ -65,6 +76,8 @@ class RefineTrainConfig(Checked):
     hop_span: float = spec(2.0, Number(0.0, 8.0), "... that multiple is drawn from U(-hop_span, hop_span)")
     max_offset_px: float = spec(32.0, Number(0.0, 256.0, unit="px"), "cap on the simulated error (the weights' "
                                                                       "max_shift_px is the larger of it and 32)")
+    context_px: int = spec(0, Number(0, 4096, integer=True, unit="px"), "side of the wider view on the same centre, "
+                                                                       "averaged down to crop_px (0 = none)")
     min_side_px: float = spec(24.0, Number(0.0, 4096.0, unit="px"), "shoots with a smaller box side sqrt(w h) are "
                                                                     "not used")
     seed: int = spec(0, integer(0), "seed of initialisation, displacements and augmentation")
@@ -79,14 +92,15 @@ class RefineTrainConfig(Checked):
 
     def refiner_config(self) -> RefinerConfig:
         return RefinerConfig(crop_px=self.crop_px, keypoints=tuple(self.keypoints), width=self.width,
-                             max_shift_px=max(self.max_offset_px, RefinerConfig.max_shift_px))
+                             max_shift_px=max(self.max_offset_px, RefinerConfig.max_shift_px),
+                             context_px=self.context_px)
 
 
 @dataclass
 class CropSet:
     """Patches around the true pick points of one split: wide enough to cut any displaced crop without re-reading."""
 
-    patches: np.ndarray  # (n, P, P, 3) uint8, P = crop + 2 * margin, centred on the rounded true pick point
+    patches: np.ndarray  # (n, P, P, 3) uint8, P = max(crop, context) + 2 * margin, centred on the rounded true pick
     targets: np.ndarray  # (n, K, 2) refined keypoints in patch pixels
     valid: np.ndarray  # (n, K) bool: labelled (v != 0)
     stem: np.ndarray  # (n, 2) the true pick point -> leaf3 node vector (px)
@@ -100,7 +114,7 @@ def crop_set(roots: tuple[Path, ...], split: str, config: RefineTrainConfig) -> 
     """The CropSet of `split` over every dataset folder (one folder's images in memory at a time)."""
     rc = config.refiner_config()
     margin = int(math.ceil(config.max_offset_px)) + 1
-    size = rc.crop_px + 2 * margin
+    size = max(rc.crop_px, rc.context_px) + 2 * margin
     idx = rc.indices
     patches, targets, valid, stem = [], [], [], []
     for root in roots:
@@ -139,24 +153,37 @@ def displacements(rng: np.random.Generator, n: int, config: RefineTrainConfig, s
     return np.round(d).astype(np.int64)
 
 
-def batch_crops(cs: CropSet, index: np.ndarray, shift: np.ndarray, crop_px: int, rng: np.random.Generator | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(crops (b, 3, S, S), targets (b, K, 2) crop px, mask (b, K)) for patches `index` displaced by `shift`;
-    augmented when `rng` is given."""
-    x0 = cs.margin + shift[:, 0]
-    y0 = cs.margin + shift[:, 1]
-    crops = np.stack([cs.patches[i, y:y + crop_px, x:x + crop_px] for i, x, y in zip(index, x0, y0)])
+def batch_crops(cs: CropSet, index: np.ndarray, shift: np.ndarray, config: RefineTrainConfig,
+                rng: np.random.Generator | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor, torch.Tensor]:
+    """(crops (b, 3, S, S), the wide view (b, 3, S, S) or None, targets (b, K, 2) crop px, mask (b, K)) for
+    patches `index` displaced by `shift`; augmented when `rng` is given (the two views alike)."""
+    s, c = config.crop_px, config.context_px
+    half = cs.patches.shape[1] // 2  # the patch's centre pixel: the rounded true pick point
+    x0 = half - s // 2 + shift[:, 0]
+    y0 = half - s // 2 + shift[:, 1]
+    crops = np.stack([cs.patches[i, y:y + s, x:x + s] for i, x, y in zip(index, x0, y0)])
+    wide = None
+    if c:
+        wide = np.stack([cs.patches[i, y:y + c, x:x + c] for i, x, y in zip(index, x0 + (s - c) // 2,
+                                                                         y0 + (s - c) // 2)])
     tgt = cs.targets[index] - np.stack([x0, y0], 1)[:, None, :]
     if rng is not None:
         flip = rng.random(len(index)) < 0.5
         crops[flip] = crops[flip, :, ::-1]
-        tgt[flip, :, 0] = crop_px - 1 - tgt[flip, :, 0]
+        tgt[flip, :, 0] = s - 1 - tgt[flip, :, 0]
         gain = rng.uniform(0.7, 1.3, (len(index), 1, 1, 1)) * rng.normal(1.0, 0.08, (len(index), 1, 1, 3))
         noise = rng.normal(size=crops.shape) * rng.uniform(0.0, 4.0, (len(index), 1, 1, 1))
         crops = np.clip(crops * gain + noise, 0, 255).astype(np.uint8)
-    inside = ((tgt >= -0.5) & (tgt <= crop_px - 0.5)).all(-1)
+        if wide is not None:  # the same flip (both views share the centre) and lighting
+            wide[flip] = wide[flip, :, ::-1]
+            wide = np.clip(wide * gain, 0, 255).astype(np.uint8)
+    if wide is not None:
+        wide = downsample(wide, c // s)
+    inside = ((tgt >= -0.5) & (tgt <= s - 0.5)).all(-1)
     mask = cs.valid[index] & inside
-    return crops_tensor(crops), torch.from_numpy(tgt.astype(np.float32)), torch.from_numpy(mask)
+    return (crops_tensor(crops), None if wide is None else crops_tensor(wide),
+            torch.from_numpy(tgt.astype(np.float32)), torch.from_numpy(mask))
 
 
 def refiner_loss(logits: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, sigma_px: float = HEATMAP_SIGMA_PX
@@ -189,8 +216,8 @@ def evaluate_crops(net: RefinerNet, cs: CropSet, config: RefineTrainConfig, batc
     errors, masks = [], []
     for s in range(0, len(cs), batch):
         index = np.arange(s, min(s + batch, len(cs)))
-        crops, tgt, mask = batch_crops(cs, index, shift[index], config.crop_px)
-        errors.append(torch.linalg.vector_norm(net(crops) - tgt, dim=-1).numpy())
+        crops, wide, tgt, mask = batch_crops(cs, index, shift[index], config)
+        errors.append(torch.linalg.vector_norm(net(crops, wide) - tgt, dim=-1).numpy())
         masks.append(mask.numpy())
     net.train(was)
     err, mask = np.concatenate(errors), np.concatenate(masks)
@@ -222,7 +249,7 @@ def train_refiner(config: RefineTrainConfig, progress: bool = True) -> dict:
         print(f"refiner: {len(train_set)} training crops, {len(val_set)} val crops ({time.perf_counter() - t0:.0f} s)")
     torch.manual_seed(c.seed)
     rcfg = c.refiner_config()
-    net = RefinerNet(len(rcfg.keypoints), rcfg.width).to(memory_format=fmt).train()
+    net = RefinerNet(len(rcfg.keypoints), rcfg.width, rcfg.context).to(memory_format=fmt).train()
     opt = torch.optim.AdamW(net.parameters(), lr=c.lr0, weight_decay=1e-4)
     steps = c.epochs * math.ceil(len(train_set) / c.batch)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * i / steps)))
@@ -237,9 +264,10 @@ def train_refiner(config: RefineTrainConfig, progress: bool = True) -> dict:
         te, losses = time.perf_counter(), []
         for s in range(0, len(order), c.batch):
             index = order[s:s + c.batch]
-            crops, tgt, mask = batch_crops(train_set, index, shift[index], c.crop_px, rng)
+            crops, wide, tgt, mask = batch_crops(train_set, index, shift[index], c, rng)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                logits = net.heatmaps(crops.contiguous(memory_format=fmt))
+                logits = net.heatmaps(crops.contiguous(memory_format=fmt),
+                                      None if wide is None else wide.contiguous(memory_format=fmt))
             loss, dist = refiner_loss(logits, tgt, mask)
             opt.zero_grad(set_to_none=True)
             loss.backward()
