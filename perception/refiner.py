@@ -35,6 +35,7 @@ __all__ = ["DEFAULT_REFINER_WEIGHTS", "REFINER_NAME", "PickRefiner", "RefinerCon
 
 STEM_KEYPOINTS = ("leaf2_node", "leaf3_node", "pick_point")
 CROP_PX = Number(32, 512, integer=True, multiple=8, unit="px")  # three stride-2 stages
+CONTEXT_PX = Number(0, 4096, integer=True, unit="px")  # 0 or 2-8 x crop_px (RefinerConfig.check)
 KEYPOINTS = Seq(OneOf(KEYPOINT_NAMES), min_length=1)
 
 
@@ -49,7 +50,7 @@ class RefinerConfig(Checked):
     width: int = spec(24, integer(8, 128), "channels of the network's first stage")
     max_shift_px: float = spec(32.0, positive("px"), "a refined point farther than this from the detector's is not "
                                                      "trusted (the detector's is kept)")
-    context_px: int = spec(0, Number(0, 4096, integer=True, unit="px"),
+    context_px: int = spec(0, CONTEXT_PX,
                            "side of a wider crop on the same centre, averaged down to crop_px, that the network also "
                            "sees (0 = none; else 2 to 8 times crop_px)")
 
@@ -147,7 +148,7 @@ class PickRefiner:
             raise ConfigError("keypoints", "non-finite pick point", "the refiner needs every shoot's pick (x, y)")
         s, c = self.config.crop_px, self.config.context_px
         origins = crop_origin(centre, s)
-        wide = crops_tensor(downsample(cut_crops(rgb, crop_origin(centre, c), c), c // s)) if c else None
+        wide = crops_tensor(downsample(cut_crops(rgb, crop_origin(centre, c), c), self.config.context)) if c else None
         xy = self.net(crops_tensor(cut_crops(rgb, origins, s)), wide).double().numpy() + origins[:, None, :]
         idx = self.config.indices
         moved = np.linalg.norm(xy - kp[:, idx, :2], axis=-1) <= self.config.max_shift_px

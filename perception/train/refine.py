@@ -40,6 +40,7 @@ from perception.errors import ConfigError
 from perception.keypoints import LEAF3_NODE, PICK_INDEX
 from perception.model.refiner import RefinerNet, cell_centres, soft_argmax
 from perception.refiner import (
+    CONTEXT_PX,
     CROP_PX,
     KEYPOINTS,
     STEM_KEYPOINTS,
@@ -76,8 +77,8 @@ class RefineTrainConfig(Checked):
     hop_span: float = spec(2.0, Number(0.0, 8.0), "... that multiple is drawn from U(-hop_span, hop_span)")
     max_offset_px: float = spec(32.0, Number(0.0, 256.0, unit="px"), "cap on the simulated error (the weights' "
                                                                       "max_shift_px is the larger of it and 32)")
-    context_px: int = spec(0, Number(0, 4096, integer=True, unit="px"), "side of the wider view on the same centre, "
-                                                                       "averaged down to crop_px (0 = none)")
+    context_px: int = spec(0, CONTEXT_PX, "side of the wider view on the same centre, averaged down to crop_px "
+                                          "(0 = none)")
     min_side_px: float = spec(24.0, Number(0.0, 4096.0, unit="px"), "shoots with a smaller box side sqrt(w h) are "
                                                                     "not used")
     seed: int = spec(0, integer(0), "seed of initialisation, displacements and augmentation")
@@ -100,11 +101,10 @@ class RefineTrainConfig(Checked):
 class CropSet:
     """Patches around the true pick points of one split: wide enough to cut any displaced crop without re-reading."""
 
-    patches: np.ndarray  # (n, P, P, 3) uint8, P = max(crop, context) + 2 * margin, centred on the rounded true pick
+    patches: np.ndarray  # (n, P, P, 3) uint8, P = max(crop, context) + 2 (max_offset + 1), centred on the true pick
     targets: np.ndarray  # (n, K, 2) refined keypoints in patch pixels
     valid: np.ndarray  # (n, K) bool: labelled (v != 0)
     stem: np.ndarray  # (n, 2) the true pick point -> leaf3 node vector (px)
-    margin: int
 
     def __len__(self) -> int:
         return len(self.patches)
@@ -132,7 +132,7 @@ def crop_set(roots: tuple[Path, ...], split: str, config: RefineTrainConfig) -> 
         raise DatasetError(f"{', '.join(map(str, roots))}: no shoot in the {split!r} split has a labelled pick point "
                            f"and a box side of at least {config.min_side_px:g} px")
     return CropSet(np.stack(patches), np.asarray(targets, np.float32), np.asarray(valid),
-                   np.nan_to_num(np.asarray(stem, np.float64)), margin)
+                   np.nan_to_num(np.asarray(stem, np.float64)))
 
 
 def displacements(rng: np.random.Generator, n: int, config: RefineTrainConfig, stem: np.ndarray | None = None
