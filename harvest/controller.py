@@ -31,6 +31,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from harvest.timing import StageTimer
@@ -61,6 +62,11 @@ class ControllerConfig(Checked):
     settle_speed_rad_s: float = spec(0.02, positive("rad/s"), "settled: every joint slower than this ...")
     settle_error_rad: float = spec(1e-3, positive("rad"), "... and this close to its command")
     settle_max_s: float = spec(0.1, non_negative("s"), "longest wait for settling")
+    # session 17: the joints' test above waits out the whole 0.1 s in wind (the servos' lag decays slowly), while a
+    # frame only needs a camera that has (nearly) stopped, since every frame carries the camera's measured pose
+    capture_speed_m_s: float = spec(0.05, non_negative("m/s", 1.0), "before capturing frames: settled once the "
+                                    "camera moves slower than this ... (0 = wait for the joints as settle does)")
+    capture_rate_rad_s: float = spec(0.1, non_negative("rad/s", 10.0), "... and turns slower than this")
     cut_ready_m: float = spec(0.0015, positive("m", 0.05), "before the cut: settled once the cutter is this close "
                               "to its goal ...")
     cut_settle_max_s: float = spec(0.1, non_negative("s"), "... or after this long (the servos' lag decays with "
@@ -281,6 +287,38 @@ class ArmController:
             self.on_tick()
         return stopped
 
+    def camera_velocity(self) -> tuple[float, float]:
+        """The wrist camera's speed (m/s) and turn rate (rad/s) now, in the world frame."""
+        v = np.zeros(6)  # (angular, linear)
+        mujoco.mj_objectVelocity(self.scene.model, self.scene.data, mujoco.mjtObj.mjOBJ_CAMERA, self.scene.cam_id,
+                                 v, 0)
+        return float(np.linalg.norm(v[3:])), float(np.linalg.norm(v[:3]))
+
+    @_charged("settle")
+    def settle_camera(self) -> float:
+        """Hold until the camera moves slower than capture_speed_m_s and turns slower than capture_rate_rad_s (or
+        settle_max_s passes); returns the time taken. With capture_speed_m_s = 0, the joints' test of `settle`."""
+        cfg = self.config
+        if cfg.capture_speed_m_s == 0:
+            return self._hold_until(self._joints_settled, cfg.settle_max_s)
+
+        def slow() -> bool:
+            speed, rate = self.camera_velocity()
+            return speed < cfg.capture_speed_m_s and rate < cfg.capture_rate_rad_s
+        return self._hold_until(slow, cfg.settle_max_s)
+
+    def _joints_settled(self) -> bool:
+        cfg = self.config
+        return bool(np.max(np.abs(self.scene.data.qvel[self.scene.arm_dofadr])) < cfg.settle_speed_rad_s
+                    and np.max(np.abs(self.q - self.q_cmd)) < cfg.settle_error_rad)
+
+    def _hold_until(self, done: Callable[[], bool], limit_s: float) -> float:
+        """Keep the command, one tick at a time, until `done()` or limit_s passes; returns the time taken."""
+        t0 = self.scene.time
+        while self.scene.time - t0 < limit_s and not done():
+            self.tick(self.q_cmd)
+        return self.scene.time - t0
+
     @_charged("hold")
     def hold(self, seconds: float) -> None:
         """Keep the current command for (about) `seconds`."""
@@ -426,14 +464,6 @@ class ArmController:
         `cut_ready_m` of that point - or max_s passes; returns the time taken."""
         cfg = self.config
         limit = (cfg.settle_max_s if at_m is None else cfg.cut_settle_max_s) if max_s is None else max_s
-        t0 = self.scene.time
-        dof = self.scene.arm_dofadr
-        while self.scene.time - t0 < limit:
-            if at_m is not None:
-                if float(np.linalg.norm(self.cutter_pos() - at_m)) <= cfg.cut_ready_m:
-                    break
-            elif (np.max(np.abs(self.scene.data.qvel[dof])) < cfg.settle_speed_rad_s
-                    and np.max(np.abs(self.q - self.q_cmd)) < cfg.settle_error_rad):
-                break
-            self.tick(self.q_cmd)
-        return self.scene.time - t0
+        if at_m is None:
+            return self._hold_until(self._joints_settled, limit)
+        return self._hold_until(lambda: float(np.linalg.norm(self.cutter_pos() - at_m)) <= cfg.cut_ready_m, limit)

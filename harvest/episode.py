@@ -49,7 +49,7 @@ from harvest.episode_config import (
 )
 from harvest.metrics import cut_offset_mm
 from harvest.results import EpisodeResult, StationResult, TargetResult, cut_miss_note, shoot_parts_met
-from harvest.survey import LEAF3_NODE, Candidate, implausible_shoot, merge_candidates, shoot_distance_m
+from harvest.survey import LEAF3_NODE, Candidate, implausible_shoot, merge_candidates, ray_distance_m, shoot_distance_m
 from harvest.timing import StageTimer
 from perception.deproject import Intrinsics
 from perception.errors import ConfigError
@@ -122,19 +122,29 @@ class TimedRecorder:
 
 
 def twins_dropped(cands: list[Candidate], cut_keypoints_world: np.ndarray, gate_m: float,
-                  shoot_gate_m: float = 0.0) -> list[Candidate]:
+                  shoot_gate_m: float = 0.0, ray_gate_m: float = 0.0) -> list[Candidate]:
     """The candidates left once the shoot whose fused keypoints are `cut_keypoints_world` (8, 3) has been cut:
     those whose pick point lies within `gate_m` of its fused pick point, or whose keypoints lie a median
-    `shoot_distance_m` within `shoot_gate_m` of its fused keypoints, are that shoot (a second survey placement of
-    it) and are dropped; a test whose points are unknown drops nothing."""
+    `shoot_distance_m` within `shoot_gate_m` of its fused keypoints, or (with the candidate's survey camera known)
+    whose lines of sight from that camera pass a median `ray_distance_m` within `ray_gate_m` of them, are that shoot
+    (a second survey placement of it) and are dropped; a test whose points are unknown drops nothing."""
     kp = np.asarray(cut_keypoints_world, float)
     p = kp[PICK_INDEX]
 
     def twin(c: Candidate) -> bool:
         near = bool(np.isfinite(p).all()) and float(np.linalg.norm(c.pick_world - p)) < gate_m
-        return near or shoot_distance_m(c.keypoints_world, kp) < shoot_gate_m  # NaN < x is False
+        if near or shoot_distance_m(c.keypoints_world, kp) < shoot_gate_m:  # NaN < x is False
+            return True
+        return c.view_origin_m is not None and ray_distance_m(c.keypoints_world, c.view_origin_m, kp) < ray_gate_m
 
     return [c for c in cands if not twin(c)]
+
+
+def height_held(p: np.ndarray, origin: np.ndarray, stem: np.ndarray) -> np.ndarray:
+    """p (3,) moved along `stem` (3,) onto the plane through `origin` (3,) across it: p's offset from origin
+    without its component along the stem."""
+    p, o, s = (np.asarray(x, float) for x in (p, origin, stem))
+    return p - float((p - o) @ s) / float(s @ s) * s
 
 
 def frame_truth(context: Mapping) -> list[dict]:
@@ -300,7 +310,7 @@ class Episode:
             if not res.converged:
                 continue
             self.controller.move_joints(res.q)
-            self.controller.settle()
+            self.controller.settle_camera()
             frame = self.capture()
             frames.append(frame)
             dets = self.localizer.detect(frame.rgb, self.context(frame, self.frame_index))
@@ -308,7 +318,7 @@ class Episode:
             for det in dets:
                 kw = single_frame_world(self.camera, frame.depth_z16, frame.T_world_camera, det.keypoints_px,
                                         cfg.localization)
-                found.append((det, kw))
+                found.append((det, kw, frame.T_world_camera[:3, 3].copy()))
         cands = merge_candidates(found)
         # Scope (scoring only): shoots whose true pick point some survey view saw and the arm can reach.
         # Its IK restarts draw from a stream of their own, so scoring never changes the arm's later motions.
@@ -439,6 +449,15 @@ class Episode:
             state["mean"] = pick.copy()
         window = list(frames[-lc.frames:])
         min_z = cfg.scene.camera.min_z_m + 0.01
+        # the observed stem: a re-fusion keeps its height along it, where the stem is known and lies mostly across
+        # the view (along the view it would carry the fused depth error)
+        stem = loc.keypoints_world[LEAF3_NODE] - pick
+        n = float(np.linalg.norm(stem))
+        held = (cfg.servo_hold_height and np.isfinite(n) and n > 1e-3
+                and abs(float(stem @ frames[-1].T_world_camera[:3, 2])) < 0.7 * n)
+
+        def across(p: np.ndarray) -> np.ndarray:
+            return height_held(p, pick, stem) if held else p
         speed = cfg.controller.approach_speed_m_s
 
         def goal(remaining_s: float | None) -> np.ndarray:
@@ -449,7 +468,7 @@ class Episode:
                 new = self._localize(window, state["p"], self.reacquire_gate_m())
                 p, m = new.keypoints_world[PICK_INDEX], new.mean_world[PICK_INDEX]
                 if np.isfinite(p).all() and np.linalg.norm(p - state["p"]) < self.reacquire_gate_m():
-                    state.update(p=p, mean=m if np.isfinite(m).all() else p, t=window[-1].t)
+                    state.update(p=across(p), mean=across(m if np.isfinite(m).all() else p), t=window[-1].t)
             if remaining_s is None:  # before the path is planned: its min-jerk duration to the current estimate
                 remaining_s = 1.875 * float(np.linalg.norm(state["p"] - self.controller.cutter_pos())) / speed
             horizon = self.scene.time + remaining_s - state["t"]
@@ -482,10 +501,10 @@ class Episode:
         return None
 
     def observe(self, q_obs: np.ndarray) -> list[Frame]:
-        """Move the camera to `q_obs`, settle, and capture N frames at the camera rate."""
+        """Move the camera to `q_obs`, wait until it has (nearly) stopped, and capture N frames at the camera rate."""
         cfg = self.config
         self.controller.move_joints(q_obs)
-        self.controller.settle()
+        self.controller.settle_camera()
         fps = cfg.scene.camera.fps
         t0 = self.scene.time
         frames = []
@@ -578,7 +597,8 @@ class Episode:
         self._set_state(State.PRECUT)
         if not at_precut:  # observed from the standoff pose: transfer to the pre-cut pose
             self.controller.move_joints(plan["q_pre"])
-            self.controller.settle()
+            if not servo:  # the servo's path starts from the command and its loop takes up the lag
+                self.controller.settle()
         # else: at the survey estimate's pre-cut pose already; the approach path absorbs the difference to the
         # fused point's and arrives along its axis (approach_point)
         self._set_state(State.APPROACH)
@@ -668,6 +688,7 @@ class Episode:
         self.unreachable = 0
         self.rejected = 0
         duplicates = 0
+        dropped_shoots: dict[int, int] = {}  # shoot id -> scene index of true shoots dropped as twins
         self._set_state(State.SURVEY)
         cands = self.survey()
         attempts = 0
@@ -684,12 +705,26 @@ class Episode:
             else:
                 attempts += 1
             results.append(r)
-            if r.cut_success and (cfg.duplicate_gate_m > 0 or cfg.duplicate_shoot_gate_m > 0):
-                kept = twins_dropped(cands, r.keypoints_est_world_m, cfg.duplicate_gate_m, cfg.duplicate_shoot_gate_m)
+            if r.cut_success and (cfg.duplicate_gate_m > 0 or cfg.duplicate_shoot_gate_m > 0
+                                  or cfg.duplicate_ray_gate_m > 0):
+                kept = twins_dropped(cands, r.keypoints_est_world_m, cfg.duplicate_gate_m, cfg.duplicate_shoot_gate_m,
+                                     cfg.duplicate_ray_gate_m)
                 duplicates += len(cands) - len(kept)
+                # scoring only: a dropped candidate that is a different true shoot still on the tree is a target
+                # the twin rule lost (counted below unless another candidate of it is cut)
+                for c in cands:
+                    if c not in kept and (g := self._gt_index(c.shoot_id_hint, c.pick_world)) is not None:
+                        dropped_shoots.setdefault(int(self.scene.shoot_ids[g]), g)
                 cands[:] = kept
             self.progress("target", {"shoot_id": r.shoot_id, "pick_error_mm": r.pick_error_mm,
                                      "cut_success": r.cut_success, "attempted": attempts})
+        for sid, gi in dropped_shoots.items():
+            if sid not in {r.shoot_id for r in results}:
+                gt = self.scene.keypoints_world()[gi].copy()
+                results.append(TargetResult(sid, False, np.full((8, 3), np.nan), gt, np.full(8, np.nan), float("nan"),
+                                            ["none"] * 8, [0] * 8, [float("nan")] * 8,
+                                            note="dropped as a twin of a cut shoot (a different shoot)",
+                                            tree=int(self.scene.shoot_tree[gi]), station=self.station))
         # Shoots in scope that the survey never detected count as targets the robot missed.
         for sid in self.in_scope:
             if sid not in self.survey_hits and sid not in {r.shoot_id for r in results}:

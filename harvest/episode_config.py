@@ -121,6 +121,11 @@ class EpisodeConfig(Checked):
                          "beams close the blades; or open-loop: approach the point fused at the observation, cut")
     servo_revert_s: float = spec(0.05, non_negative("s"), "servo: time constant of the mean-reverting sway prediction "
                                                           "over the time left to the cut (0 = the window mean)")
+    # Session 17: over 0.5 s at 3 m/s the true pick point moves a median 0.5 mm (p90 1.8) along its own stem and 1.6-2
+    # mm (p90 6.5) across it (runs/s17/sway_axis.py, seeds 1600-1602), while a re-fusion's pick keypoint hops 11-30 mm
+    # between stem nodes (docs/harvest.md "Where the blades close on a missed cut")
+    servo_hold_height: bool = spec(False, Flag(), "servo: a re-fusion moves the goal only across the observed stem; "
+                                                  "its height along the stem stays the observation's")
     servo_window_m: float = spec(0.004, non_negative("m"), "servo: cut once the predicted pick point is this close ...")
     servo_hold_max_s: float = spec(0.2, non_negative("s"), "... or this long after the approach path ends")
     cut_retries: int = spec(1, integer(0, 5), "servo with the cut sensor: when the wait runs out with no stem in the "
@@ -175,6 +180,11 @@ class EpisodeConfig(Checked):
     duplicate_shoot_gate_m: float = spec(0.05, non_negative("m"), "... or whose keypoints lie a median this close to "
                                                                   "the cut shoot's fused keypoints (0 = pick point "
                                                                   "only)")
+    # The session-13 kind again, 51-72 mm off (session 16 traces, seeds 3301/3305/3404): one survey view put the whole
+    # shoot too near or too far along its lines of sight, beyond both gates above.
+    duplicate_ray_gate_m: float = spec(0.0, non_negative("m"), "... or whose keypoints lie a median this close to the "
+                                                               "lines of sight of the candidate's survey view through "
+                                                               "the cut shoot's fused keypoints (0 = off)")
     ik: IKConfig = field(default_factory=IKConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
 

@@ -63,6 +63,7 @@ class Candidate:
     pick_conf: float
     views: int = 1
     shoot_id_hint: int | None = None  # what the detector said (oracle only); used for scoring, never for control
+    view_origin_m: np.ndarray | None = None  # (3,) world position of the camera whose view gave the keypoints
 
     @property
     def pick_world(self) -> np.ndarray:
@@ -76,10 +77,25 @@ class Candidate:
         return d / n if np.isfinite(n) and n > 1e-4 else None
 
 
-def merge_candidates(found: list[tuple[Detection, np.ndarray]], merge_gate_m: float = 0.03) -> list[Candidate]:
-    """One candidate per shoot from (detection, world keypoints (8, 3)) pairs of all survey views."""
+def ray_distance_m(a_world: np.ndarray, origin_m: np.ndarray, b_world: np.ndarray) -> float:
+    """Median over the keypoints known in both of the distances of shoot b's world keypoints (8, 3) from the lines
+    of sight through shoot a's from `origin_m` (m; NaN when none is known in both): small when a is b seen from
+    there but placed at another depth along the view's rays."""
+    a, b, o = np.asarray(a_world, float), np.asarray(b_world, float), np.asarray(origin_m, float)
+    ray = a - o  # (8, 3)
+    u = ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+    off = b - o  # (8, 3)
+    d = np.linalg.norm(off - np.sum(off * u, axis=-1, keepdims=True) * u, axis=-1)  # (8,)
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else float("nan")
+
+
+def merge_candidates(found: list[tuple[Detection, np.ndarray]] | list[tuple[Detection, np.ndarray, np.ndarray]],
+                     merge_gate_m: float = 0.03) -> list[Candidate]:
+    """One candidate per shoot from (detection, world keypoints (8, 3)[, the view's camera position (3,)]) of all
+    survey views."""
     out: list[Candidate] = []
-    for det, kw in sorted(found, key=lambda x: -x[0].score):
+    for det, kw, *origin in sorted(found, key=lambda x: -x[0].score):
         pick = kw[PICK_INDEX]
         if not np.isfinite(pick).all():
             continue
@@ -89,5 +105,5 @@ def merge_candidates(found: list[tuple[Detection, np.ndarray]], merge_gate_m: fl
                 break
         else:
             out.append(Candidate(kw.copy(), float(det.score), float(det.keypoint_conf[PICK_INDEX]), 1,
-                                 det.shoot_id))
+                                 det.shoot_id, np.array(origin[0], float) if origin else None))
     return out
