@@ -181,8 +181,9 @@ class EpisodeConfig(Checked):
                                                                   "the cut shoot's fused keypoints (0 = pick point "
                                                                   "only)")
     # The session-13 kind again, 51-72 mm off (session 16 traces, seeds 3301/3305/3404): one survey view put the whole
-    # shoot too near or too far along its lines of sight, beyond both gates above.
-    duplicate_ray_gate_m: float = spec(0.0, non_negative("m"), "... or whose keypoints lie a median this close to the "
+    # shoot too near or too far along its lines of sight, beyond both gates above. On since session 17: over 40 fresh
+    # seeds at 3 m/s (ECS-Tea) it dropped one twin more (18 -> 19) and no true shoot.
+    duplicate_ray_gate_m: float = spec(0.015, non_negative("m"), "... or whose keypoints lie a median this close to the "
                                                                "lines of sight of the candidate's survey view through "
                                                                "the cut shoot's fused keypoints (0 = off)")
     ik: IKConfig = field(default_factory=IKConfig)
