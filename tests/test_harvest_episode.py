@@ -149,15 +149,13 @@ def test_default_detector_episode_runs_on_the_shipped_weights(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 11: on this seed the servo with the cut sensor harvests 3 of 4 like the open-loop cut, "
-                          "a tie (with the six-view survey and unlimited joint commands the servo took 4 of 4; with "
-                          "command_speed_limit, the default since session 12, 3 of 4 again); over seeds the sensed "
-                          "cut harvests 88.6 % against the open-loop cut's 67.1 % at 5 m/s on the fresh seeds 700-709 "
-                          "(docs/harvest.md 'Sensed cut')", strict=False)
 def test_servo_cut_harvests_more_than_the_open_loop_cut_at_5_mps(tmp_path):
     """Issue 11: the same CI scene and seed in 5 m/s gusts; the servo observes from the pre-cut pose and keeps
     the wrist camera in the loop, then waits at the predicted pick point and closes the blades when the cut
-    sensor's beams see the stem in the mouth (the camera is blind for the last 8 cm)."""
+    sensor's beams see the stem in the mouth (the camera is blind for the last 8 cm). An xfail from session 12
+    (command_speed_limit: 3 of 4 both) to session 17, when frames once the camera has stopped and no pre-cut settle
+    before the servo made it 3 of 4 against the open-loop cut's 2 of 4; over seeds the sensed cut harvests 88.6 %
+    against 67.1 % at 5 m/s on the fresh seeds 700-709 (docs/harvest.md 'Sensed cut')."""
     base = ["episode", "--config", str(CI), "--seed", "0", "--wind-speed", "5", "--detector", "oracle",
             "--targets", "4", "--no-rrd"]
     harvested = {}

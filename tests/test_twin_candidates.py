@@ -116,7 +116,8 @@ def _episode_with_a_twin(monkeypatch: pytest.MonkeyPatch, gate_m: float, shoot_g
 
     monkeypatch.setattr(Episode, "survey", with_twin)
     cfg = EpisodeConfig(scene=SceneConfig.from_toml(CI).with_seed(0), detector="oracle", targets=2,
-                        duplicate_gate_m=gate_m, duplicate_shoot_gate_m=shoot_gate_m)
+                        duplicate_gate_m=gate_m, duplicate_shoot_gate_m=shoot_gate_m,
+                        duplicate_ray_gate_m=0.0)  # the twins here lie near the first's survey rays: that gate apart
     return Episode(cfg).run()
 
 
