@@ -705,8 +705,7 @@ class Episode:
             else:
                 attempts += 1
             results.append(r)
-            if r.cut_success and (cfg.duplicate_gate_m > 0 or cfg.duplicate_shoot_gate_m > 0
-                                  or cfg.duplicate_ray_gate_m > 0):
+            if r.cut_success:  # (every gate at 0 drops nothing)
                 kept = twins_dropped(cands, r.keypoints_est_world_m, cfg.duplicate_gate_m, cfg.duplicate_shoot_gate_m,
                                      cfg.duplicate_ray_gate_m)
                 duplicates += len(cands) - len(kept)
@@ -718,25 +717,27 @@ class Episode:
                 cands[:] = kept
             self.progress("target", {"shoot_id": r.shoot_id, "pick_error_mm": r.pick_error_mm,
                                      "cut_success": r.cut_success, "attempted": attempts})
+        targeted = {r.shoot_id for r in results}
         for sid, gi in dropped_shoots.items():
-            if sid not in {r.shoot_id for r in results}:
-                gt = self.scene.keypoints_world()[gi].copy()
-                results.append(TargetResult(sid, False, np.full((8, 3), np.nan), gt, np.full(8, np.nan), float("nan"),
-                                            ["none"] * 8, [0] * 8, [float("nan")] * 8,
-                                            note="dropped as a twin of a cut shoot (a different shoot)",
-                                            tree=int(self.scene.shoot_tree[gi]), station=self.station))
+            if sid not in targeted:
+                results.append(self._lost_unattempted(gi, "dropped as a twin of a cut shoot (a different shoot)"))
+                targeted.add(sid)
         # Shoots in scope that the survey never detected count as targets the robot missed.
         for sid in self.in_scope:
-            if sid not in self.survey_hits and sid not in {r.shoot_id for r in results}:
-                gi = int(np.flatnonzero(self.scene.shoot_ids == sid)[0])
-                gt = self.scene.keypoints_world()[gi].copy()
-                results.append(TargetResult(sid, False, np.full((8, 3), np.nan), gt, np.full(8, np.nan), float("nan"),
-                                            ["none"] * 8, [0] * 8, [float("nan")] * 8, note="missed in the survey",
-                                            tree=int(self.scene.shoot_tree[gi]), station=self.station))
+            if sid not in self.survey_hits and sid not in targeted:
+                results.append(self._lost_unattempted(int(np.flatnonzero(self.scene.shoot_ids == sid)[0]),
+                                                      "missed in the survey"))
         k = self.station
         return StationResult(k, cfg.scene.row.tree_seed(cfg.scene.tree, k), self.base.copy(), t_arrived, travel_s,
                              travel_contacts, len(self.in_scope), sum(1 for s in self.in_scope if s in self.survey_hits),
                              self.unreachable, self.rejected, duplicates)
+
+    def _lost_unattempted(self, gi: int, note: str) -> TargetResult:
+        """A target the robot never attempted, scene shoot gi (scoring): its true keypoints, nothing estimated."""
+        sc = self.scene
+        return TargetResult(int(sc.shoot_ids[gi]), False, np.full((8, 3), np.nan), sc.keypoints_world()[gi].copy(),
+                            np.full(8, np.nan), float("nan"), ["none"] * 8, [0] * 8, [float("nan")] * 8, note=note,
+                            tree=int(sc.shoot_tree[gi]), station=self.station)
 
     def run(self) -> EpisodeResult:
         """Every station of the row in turn (one tree: the one in front of the base): survey, harvest."""

@@ -49,7 +49,11 @@ def shoot_distance_m(a_world: np.ndarray, b_world: np.ndarray) -> float:
     """Median over the keypoints known in both of the distances between two shoots' world keypoints (8, 3) (m;
     NaN when none is known in both): small for two estimates of one shoot even where one keypoint of one of them
     is far off (a survey pick point placed a stem node away)."""
-    d = np.linalg.norm(np.asarray(a_world, float) - np.asarray(b_world, float), axis=-1)
+    return _median_known(np.linalg.norm(np.asarray(a_world, float) - np.asarray(b_world, float), axis=-1))
+
+
+def _median_known(d: np.ndarray) -> float:
+    """Median of the finite per-keypoint distances d (8,), NaN when none is finite."""
     d = d[np.isfinite(d)]
     return float(np.median(d)) if d.size else float("nan")
 
@@ -85,9 +89,7 @@ def ray_distance_m(a_world: np.ndarray, origin_m: np.ndarray, b_world: np.ndarra
     ray = a - o  # (8, 3)
     u = ray / np.linalg.norm(ray, axis=-1, keepdims=True)
     off = b - o  # (8, 3)
-    d = np.linalg.norm(off - np.sum(off * u, axis=-1, keepdims=True) * u, axis=-1)  # (8,)
-    d = d[np.isfinite(d)]
-    return float(np.median(d)) if d.size else float("nan")
+    return _median_known(np.linalg.norm(off - np.sum(off * u, axis=-1, keepdims=True) * u, axis=-1))  # of (8,)
 
 
 def merge_candidates(found: list[tuple[Detection, np.ndarray]] | list[tuple[Detection, np.ndarray, np.ndarray]],

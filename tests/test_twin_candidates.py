@@ -59,7 +59,7 @@ def test_a_twin_whose_pick_point_sits_a_node_off_is_dropped_by_its_whole_shoot()
 def test_a_twin_placed_along_its_survey_view_s_lines_of_sight_is_dropped_by_the_ray_gate():
     """A survey camera at the origin saw the cut shoot 0.55 m out but put it 60 mm nearer along its rays (every
     keypoint scaled by 0.49 / 0.55 about the camera), 3 mm across them (by hand: the median distance of the cut
-    shoot's keypoints from those lines of sight is 3 mm * 0.55 / 0.49 = 3.37 mm, as the lines diverge). Neither
+    shoot's keypoints from those lines of sight is about 3 mm * 0.55 / 0.49 = 3.37 mm, as the lines diverge). Neither
     the pick gate nor the shoot gate holds it (60 mm); the ray gate does; a shoot 60 mm beside it stays."""
     o = np.zeros(3)
     shoot = np.array([[0.0, 0.10 - 0.01 * i, 0.55] for i in range(8)])
