@@ -51,6 +51,7 @@ from harvest.metrics import cut_offset_mm
 from harvest.results import EpisodeResult, StationResult, TargetResult, cut_miss_note, shoot_parts_met
 from harvest.survey import LEAF3_NODE, Candidate, implausible_shoot, merge_candidates, ray_distance_m, shoot_distance_m
 from harvest.timing import StageTimer
+from harvest.transfer import TransferPath, clear_transfer
 from perception.deproject import Intrinsics
 from perception.errors import ConfigError
 from perception.metrics3d import keypoint_errors_mm
@@ -208,6 +209,7 @@ class Episode:
         self.localizer = TargetLocalizer(detector, self.camera, cfg.localization, PICK_INDEX, self.rs_filter,
                                          self.timer.stage)
         self.frame_index = 0
+        self._transfer_backoff = (0.0, 0.0)  # of the last transfer into an observation
         self.station, self.offset = 0, np.zeros(3)  # the row station the base stands at, its offset from the first
         self.state = State.SURVEY
 
@@ -500,10 +502,28 @@ class Episode:
             self.unreachable += 1
         return None
 
+    def transfer(self, q_goal: np.ndarray) -> TransferPath:
+        """Joint moves from the command to q_goal along `harvest.transfer.clear_transfer`'s path, checked against
+        static copies of the leaves, wood and stems near the cutter's start and goal (transfer_clearance_m)."""
+        cfg, ctl = self.config, self.controller
+        q_goal = np.asarray(q_goal, float)
+        path = TransferPath((q_goal,), 0.0, 0.0, (0.0, 0.0))
+        if cfg.transfer_clearance_m > 0:
+            with self.timer.stage("ik"):
+                ends = (self.ik.site_pose(ctl.q_cmd)[0], self.ik.site_pose(q_goal)[0])
+                near = {tuple(np.round(c.p0, 6)): c for p in ends for c in self.obstacles_near(p, leaves=True)}
+                clear = ClearanceModel(cfg.scene.arm, list(near.values()), cfg.transfer_clearance_m, self.ik.fovy_deg)
+                path = clear_transfer(self.ik, clear, ctl.q_cmd, q_goal, cfg.transfer_backoffs_m,
+                                      cfg.transfer_max_intrusion_m)
+        for q in path.waypoints:
+            ctl.move_joints(q)
+        self._transfer_backoff = path.backoff_m
+        return path
+
     def observe(self, q_obs: np.ndarray) -> list[Frame]:
         """Move the camera to `q_obs`, wait until it has (nearly) stopped, and capture N frames at the camera rate."""
         cfg = self.config
-        self.controller.move_joints(q_obs)
+        self.transfer(q_obs)
         self.controller.settle_camera()
         fps = cfg.scene.camera.fps
         t0 = self.scene.time
@@ -557,7 +577,8 @@ class Episode:
                            frames_used=[int(x) for x in loc.frames_used], sigma_m=[float(x) for x in loc.sigma_m],
                            reported=loc.status != Status.NOT_REPORTED,
                            tree=int(sc.shoot_tree[gi]) if gi is not None else None, station=self.station,
-                           survey_score=cand.score, observe_scores=self._observe_scores(loc, frames))
+                           survey_score=cand.score, observe_scores=self._observe_scores(loc, frames),
+                           transfer_backoff_m=self._transfer_backoff)
         self.recorder.localization(loc, gt, frames)
         pick = loc.keypoints_world[PICK_INDEX]
 

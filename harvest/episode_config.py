@@ -186,6 +186,21 @@ class EpisodeConfig(Checked):
     duplicate_ray_gate_m: float = spec(0.015, non_negative("m"), "... or whose keypoints lie a median this close to the "
                                                                "lines of sight of the candidate's survey view through "
                                                                "the cut shoot's fused keypoints (0 = off)")
+    # Session 18 (harvest.transfer): the joint-space transfer into the observation swung the blades through the leaves
+    # between two targets (oracle, 3 m/s, seeds 1600-1619: 73 of 105 contact events); it is checked against static
+    # copies of the leaves, wood and stems near its two ends, and backed out where it intrudes. Dev seeds 1600-1619 at
+    # 3 m/s: a 2 cm margin, 0.04 m and backoffs 6/12 cm left 10 transfer events, these settings 2 (docs/harvest.md).
+    transfer_clearance_m: float = spec(0.03, non_negative("m", 0.5), "transfer into the observation: the margin "
+                                                                     "kept from static copies of the leaves, wood "
+                                                                     "and stems near its start and goal (0 = the "
+                                                                     "joint-space line, unchecked)")
+    transfer_max_intrusion_m: float = spec(0.02, non_negative("m"), "... a path whose summed intrusion into the "
+                                                                    "margin (8 configurations a segment) is at "
+                                                                    "most this counts as clear")
+    transfer_backoffs_m: tuple[float, ...] = spec((0.06, 0.12, 0.18), Seq(Number(0.0, 0.5, unit="m"), min_length=1),
+                                                  "... else the cutter backs out along its axis by one of these at "
+                                                  "the start, the goal or both (the clear path with the smallest "
+                                                  "joint span)")
     ik: IKConfig = field(default_factory=IKConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
 

@@ -31,6 +31,8 @@ class TargetResult:
     cut_beside_stem_mm: float = float("nan")  # ... and its distance from the stem's axis (harvest.metrics.cut_offset_mm)
     cut_success: bool = False
     retries: int = 0  # sensed cuts retried because no stem came into the mouth (cut_retries)
+    transfer_backoff_m: tuple[float, float] = (0.0, 0.0)  # the transfer into the observation backed out this far at
+    # its (start, goal) to keep clear of the leaves (harvest.transfer; (0, 0): the joint-space line)
     cut_trigger: str | None = None  # the sensed cut: "beam" (the beams closed the blades), "timeout"; None without
     cycle_time_s: float = float("nan")
     contacts: int = 0
