@@ -243,11 +243,14 @@ class Episode:
         cfg = self.config
         return cfg.reacquire_gate_m + cfg.reacquire_gate_per_wind2_m * cfg.scene.wind.mean_speed_mps ** 2
 
-    def obstacles_near(self, p: np.ndarray, leaves: bool | None = None) -> list[Capsule]:
+    def obstacles_near(self, p: np.ndarray, leaves: bool | None = None,
+                       exclusion_m: float | None = None) -> list[Capsule]:
         """Static copies of the tree capsules (wood and stems; with `leaves` - default leaf_obstacles - the leaves
-        as capsules) within obstacle_radius_m of p, except those that pass within obstacle_exclusion_m of it."""
+        as capsules) within obstacle_radius_m of p, except those that pass within `exclusion_m` (default
+        obstacle_exclusion_m, meant for a pick point the blades must reach) of it."""
         m, d, cfg = self.scene.model, self.scene.data, self.config
         leaves = cfg.leaf_obstacles if leaves is None else leaves
+        exclusion_m = cfg.obstacle_exclusion_m if exclusion_m is None else exclusion_m
         out = []
         for g in self.scene.tree_geom_ids:
             if m.geom_contype[g] == 0:  # removed from the scene
@@ -267,7 +270,7 @@ class Episode:
                 continue
             p0, p1 = centre - axis, centre + axis
             dist = segment_point_distance(p0, p1, p)
-            if cfg.obstacle_exclusion_m < dist < cfg.obstacle_radius_m:
+            if exclusion_m < dist < cfg.obstacle_radius_m:
                 out.append(Capsule(p0.copy(), p1.copy(), radius))
         return out
 
@@ -511,7 +514,8 @@ class Episode:
         if cfg.transfer_clearance_m > 0:
             with self.timer.stage("ik"):
                 ends = (self.ik.site_pose(ctl.q_cmd)[0], self.ik.site_pose(q_goal)[0])
-                near = {tuple(np.round(c.p0, 6)): c for p in ends for c in self.obstacles_near(p, leaves=True)}
+                near = {tuple(np.round(c.p0, 6)): c for p in ends
+                        for c in self.obstacles_near(p, leaves=True, exclusion_m=cfg.transfer_exclusion_m)}
                 clear = ClearanceModel(cfg.scene.arm, list(near.values()), cfg.transfer_clearance_m, self.ik.fovy_deg)
                 path = clear_transfer(self.ik, clear, ctl.q_cmd, q_goal, cfg.transfer_backoffs_m,
                                       cfg.transfer_max_intrusion_m)

@@ -197,6 +197,8 @@ class EpisodeConfig(Checked):
     transfer_max_intrusion_m: float = spec(0.02, non_negative("m"), "... a path whose summed intrusion into the "
                                                                     "margin (8 configurations a segment) is at "
                                                                     "most this counts as clear")
+    transfer_exclusion_m: float = spec(0.03, non_negative("m", 1.0), "... leaving out those that pass this close to "
+                                                                     "the cutter's start or goal (0: none left out)")
     transfer_backoffs_m: tuple[float, ...] = spec((0.06, 0.12, 0.18), Seq(Number(0.0, 0.5, unit="m"), min_length=1),
                                                   "... else the cutter backs out along its axis by one of these at "
                                                   "the start, the goal or both (the clear path with the smallest "

@@ -82,6 +82,37 @@ def test_leaf_obstacles_add_leaf_capsules_to_the_ik_model_only_when_asked():
     assert all(0 < c.radius_m <= 0.045 and np.linalg.norm(c.p1 - c.p0) <= 0.2 for c in leaves)
 
 
+def test_the_exclusion_round_a_point_leaves_out_only_the_capsules_that_pass_that_close():
+    """obstacles_near leaves out what passes within obstacle_exclusion_m of its point (the pick point the blades must
+    reach); the transfer's check asks with its own exclusion (transfer_exclusion_m), 0 leaving nothing out. The
+    capsules left out are exactly those whose segment passes within 3 cm of the point (point-segment distance by
+    hand: the projection clamped to the segment)."""
+    from pathlib import Path
+
+    from harvest.episode import Episode, EpisodeConfig
+    from sim.scene import SceneConfig
+
+    scene = SceneConfig.from_toml(Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml")
+    ep = Episode(EpisodeConfig(scene=scene, detector="oracle", obstacle_radius_m=0.3))
+    try:
+        p = ep.scene.keypoints_world()[0, 4] + np.array([0.01, 0.0, 0.0])  # beside a stem node, among its leaves
+        default = ep.obstacles_near(p, leaves=True)
+        every = ep.obstacles_near(p, leaves=True, exclusion_m=0.0)
+    finally:
+        ep.scene.close()
+
+    def dist(c) -> float:
+        d = c.p1 - c.p0
+        t = np.clip(np.dot(p - c.p0, d) / max(float(np.dot(d, d)), 1e-18), 0.0, 1.0)
+        return float(np.linalg.norm(p - (c.p0 + t * d)))
+
+    kept = {tuple(np.round(c.p0, 9)) for c in default}
+    left_out = [c for c in every if tuple(np.round(c.p0, 9)) not in kept]
+    assert left_out and len(every) == len(default) + len(left_out)
+    assert all(dist(c) <= 0.03 + 1e-9 for c in left_out)
+    assert all(dist(c) > 0.03 for c in default)
+
+
 def test_the_cutter_reaches_its_goal_before_the_cut_with_the_joint_feedback():
     """Issue 11: the approach re-orients the cutter from the survey estimate's pre-cut pose to the fused stem's
     axis, and at the cut the PD servos (kv / kp = 0.2 s) still lagged that path by 3-7 mm after the 0.1 s settle;
