@@ -70,7 +70,6 @@ from sim.ik import (
     ClearanceModel,
     IKResult,
     approach_axis,
-    joint_path,
     segment_point_distance,
 )
 from sim.keypoints import PICK_INDEX
@@ -390,8 +389,7 @@ class Episode:
                     span0 = span
                 elif span > span0 + cfg.approach_turn_extra_rad:
                     continue
-                path = [x for a, b in zip(q[:-1], q[1:]) for x in joint_path(a, b, 6)]
-                plan["intrusion_m"] = clear.intrusion_m(path)
+                plan["intrusion_m"] = clear.path_intrusion_m(q, 6)
                 if best is None or plan["intrusion_m"] < best["intrusion_m"]:
                     best = plan
                 if plan["intrusion_m"] <= 0.0:
@@ -514,7 +512,7 @@ class Episode:
         if cfg.transfer_clearance_m > 0:
             with self.timer.stage("ik"):
                 ends = (self.ik.site_pose(ctl.q_cmd)[0], self.ik.site_pose(q_goal)[0])
-                near = {tuple(np.round(c.p0, 6)): c for p in ends
+                near = {(*np.round(c.p0, 6), *np.round(c.p1, 6)): c for p in ends  # each capsule once
                         for c in self.obstacles_near(p, leaves=True, exclusion_m=cfg.transfer_exclusion_m)}
                 clear = ClearanceModel(cfg.scene.arm, list(near.values()), cfg.transfer_clearance_m, self.ik.fovy_deg)
                 path = clear_transfer(self.ik, clear, ctl.q_cmd, q_goal, cfg.transfer_backoffs_m,

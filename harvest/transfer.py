@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.ik import ArmIK, ClearanceModel, joint_path
+from sim.ik import ArmIK, ClearanceModel
 
 SAMPLES_PER_SEGMENT = 8  # configurations checked along each joint-space segment
 
@@ -31,12 +31,6 @@ class TransferPath:
     intrusion_m: float
     span_rad: float
     backoff_m: tuple[float, float]  # (at the start, at the goal); (0, 0): the joint-space line
-
-
-def path_intrusion_m(clearance: ClearanceModel, q_start: np.ndarray, waypoints: Sequence[np.ndarray]) -> float:
-    """Summed intrusion into the clearance margin along the joint-space segments q_start -> waypoints[0] -> ..."""
-    qs = [np.asarray(q_start, float), *(np.asarray(q, float) for q in waypoints)]
-    return clearance.intrusion_m([x for a, b in zip(qs[:-1], qs[1:]) for x in joint_path(a, b, SAMPLES_PER_SEGMENT)])
 
 
 def path_span_rad(q_start: np.ndarray, waypoints: Sequence[np.ndarray]) -> float:
@@ -60,8 +54,8 @@ def clear_transfer(ik: ArmIK, clearance: ClearanceModel, q_start: np.ndarray, q_
     smallest joint span among those within max_intrusion_m, or failing that the least intruding one if it
     intrudes less than the line."""
     q_start, q_goal = np.asarray(q_start, float), np.asarray(q_goal, float)
-    line = TransferPath((q_goal,), path_intrusion_m(clearance, q_start, [q_goal]), path_span_rad(q_start, [q_goal]),
-                        (0.0, 0.0))
+    line = TransferPath((q_goal,), clearance.path_intrusion_m([q_start, q_goal], SAMPLES_PER_SEGMENT),
+                        path_span_rad(q_start, [q_goal]), (0.0, 0.0))
     if line.intrusion_m <= max_intrusion_m:
         return line
     options = []
@@ -71,8 +65,8 @@ def clear_transfer(ik: ArmIK, clearance: ClearanceModel, q_start: np.ndarray, q_
             if any(q is None for q in via):
                 continue
             wp = (*via, q_goal)
-            options.append(TransferPath(wp, path_intrusion_m(clearance, q_start, wp), path_span_rad(q_start, wp),
-                                        back))
+            options.append(TransferPath(wp, clearance.path_intrusion_m([q_start, *wp], SAMPLES_PER_SEGMENT),
+                                        path_span_rad(q_start, wp), back))
     clear = [p for p in options if p.intrusion_m <= max_intrusion_m]
     if clear:
         return min(clear, key=lambda p: p.span_rad)

@@ -16,6 +16,7 @@ stalls restarts from a perturbed posture; a target that is never reached comes b
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mink
@@ -147,6 +148,12 @@ class ClearanceModel:
     def intrusion_m(self, qs) -> float:
         """Sum over the configurations of how far each comes inside margin_m of a capsule (0: clear)."""
         return float(sum(self.margin_m - self.clearance_m(q) for q in qs))
+
+    def path_intrusion_m(self, qs: Sequence[np.ndarray], samples: int) -> float:
+        """intrusion_m along the joint-space segments qs[0] -> qs[1] -> ..., `samples` configurations a segment
+        (joint_path: the first configuration excluded, each segment's end included)."""
+        qs = [np.asarray(q, float) for q in qs]
+        return self.intrusion_m([x for a, b in zip(qs[:-1], qs[1:]) for x in joint_path(a, b, samples)])
 
 
 def joint_path(q0: np.ndarray, q1: np.ndarray, samples: int) -> list[np.ndarray]:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from harvest.episode_config import EpisodeConfig
-from harvest.transfer import backed_out, clear_transfer, path_intrusion_m, path_span_rad
+from harvest.transfer import SAMPLES_PER_SEGMENT, backed_out, clear_transfer, path_span_rad
 from perception.errors import ConfigError
 from sim.arm import ArmConfig
 from sim.ik import ArmIK, Capsule, ClearanceModel
@@ -64,12 +64,12 @@ def test_a_leaf_across_the_line_is_passed_behind(arm_ik):
     c = mid + 0.008 * axis  # just in front of the blade tips, 12 cm long along the way they sweep
     leaf = Capsule(c - np.array([0.0, 0.06, 0.0]), c + np.array([0.0, 0.06, 0.0]), 0.006)
     clear = ClearanceModel(arm, [leaf], 0.02)
-    line = path_intrusion_m(clear, qa, [qb])
+    line = clear.path_intrusion_m([qa, qb], SAMPLES_PER_SEGMENT)
     assert line > 0.04  # the blades meet the leaf on the line
     path = clear_transfer(ik, clear, qa, qb, (0.06, 0.12), 0.04)
     assert path.backoff_m != (0.0, 0.0)
     assert path.intrusion_m <= 0.04
-    assert path.intrusion_m == pytest.approx(path_intrusion_m(clear, qa, path.waypoints))
+    assert path.intrusion_m == pytest.approx(clear.path_intrusion_m([qa, *path.waypoints], SAMPLES_PER_SEGMENT))
     np.testing.assert_array_equal(path.waypoints[-1], qb)
     assert path.span_rad > path_span_rad(qa, [qb])  # going round costs joint travel
     # the smallest span among the clear options, enumerated here by hand: (start, goal) backed out by d
@@ -78,7 +78,7 @@ def test_a_leaf_across_the_line_is_passed_behind(arm_ik):
         a, b = backed_out(ik, qa, d), backed_out(ik, qb, d)
         for via in ((a,), (b,), (a, b)):
             wp = [*via, qb]
-            if path_intrusion_m(clear, qa, wp) <= 0.04:
+            if clear.path_intrusion_m([qa, *wp], SAMPLES_PER_SEGMENT) <= 0.04:
                 spans.append(path_span_rad(qa, wp))
     assert path.span_rad == pytest.approx(min(spans))
 
