@@ -66,10 +66,13 @@ from perception.pipeline import (
 )
 from sim.ik import (
     ArmIK,
+    Box,
     Capsule,
     ClearanceModel,
     IKResult,
+    Obstacle,
     approach_axis,
+    obstacle_distance_m,
     segment_point_distance,
 )
 from sim.keypoints import PICK_INDEX
@@ -119,6 +122,9 @@ class TimedRecorder:
             with self._timer.stage("recording"):
                 return method(*a, **k)
         return timed
+
+
+APPROACH_SAMPLES = 8  # configurations per segment of the approach checked for clearance (1.6 cm of a 13 cm approach)
 
 
 def twins_dropped(cands: list[Candidate], cut_keypoints_world: np.ndarray, gate_m: float,
@@ -242,35 +248,66 @@ class Episode:
         cfg = self.config
         return cfg.reacquire_gate_m + cfg.reacquire_gate_per_wind2_m * cfg.scene.wind.mean_speed_mps ** 2
 
+    def _geom_obstacle(self, g: int, leaves: bool, leaf_boxes: bool = False) -> Obstacle | None:
+        """A static copy of tree geom g where it is now: a capsule as itself; a leaf (with `leaves`) as the capsule
+        along its bounding box's longest side, as thick as its half-width, or (`leaf_boxes`) as that bounding box;
+        None for anything else."""
+        m, d = self.scene.model, self.scene.data
+        R = d.geom_xmat[g].reshape(3, 3)
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            axis = R[:, 2] * m.geom_size[g, 1]
+            return Capsule(d.geom_xpos[g] - axis, d.geom_xpos[g] + axis, float(m.geom_size[g, 0]))
+        if not (leaves and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH):
+            return None
+        c, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+        centre = d.geom_xpos[g] + R @ c
+        if leaf_boxes:
+            return Box(centre, R.copy(), half.copy())
+        order = np.argsort(half)
+        long_ax, radius = int(order[-1]), float(half[order[1]])
+        axis = R[:, long_ax] * max(0.0, float(half[long_ax]) - radius)
+        return Capsule(centre - axis, centre + axis, radius)
+
     def obstacles_near(self, p: np.ndarray, leaves: bool | None = None,
                        exclusion_m: float | None = None) -> list[Capsule]:
         """Static copies of the tree capsules (wood and stems; with `leaves` - default leaf_obstacles - the leaves
         as capsules) within obstacle_radius_m of p, except those that pass within `exclusion_m` (default
         obstacle_exclusion_m, meant for a pick point the blades must reach) of it."""
-        m, d, cfg = self.scene.model, self.scene.data, self.config
+        m, cfg = self.scene.model, self.config
         leaves = cfg.leaf_obstacles if leaves is None else leaves
         exclusion_m = cfg.obstacle_exclusion_m if exclusion_m is None else exclusion_m
         out = []
         for g in self.scene.tree_geom_ids:
             if m.geom_contype[g] == 0:  # removed from the scene
                 continue
-            R = d.geom_xmat[g].reshape(3, 3)
-            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
-                axis = R[:, 2] * m.geom_size[g, 1]
-                centre, radius = d.geom_xpos[g], float(m.geom_size[g, 0])
-            elif leaves and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
-                # a leaf: the capsule along its bounding box's longest side, as thick as its half-width
-                c, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
-                order = np.argsort(half)
-                long_ax, radius = int(order[-1]), float(half[order[1]])
-                axis = R[:, long_ax] * max(0.0, float(half[long_ax]) - radius)
-                centre = d.geom_xpos[g] + R @ c
-            else:
+            c = self._geom_obstacle(g, leaves)
+            if c is not None and exclusion_m < segment_point_distance(c.p0, c.p1, p) < cfg.obstacle_radius_m:
+                out.append(Capsule(c.p0.copy(), c.p1.copy(), c.radius_m))
+        return out
+
+    def approach_obstacles(self, pick: np.ndarray) -> list[Obstacle]:
+        """What the approach to `pick` is checked against: static copies of the tree geoms within obstacle_radius_m
+        of it, the leaves as their (thin) bounding boxes, except the geoms of the shoot being cut (the one whose
+        stem passes within obstacle_exclusion_m of the pick point: its leaves go with the cut) and, as for the IK,
+        the wood and stems that pass that close (the twig carrying the shoot: the blades must reach the pick point
+        beside it)."""
+        m, sc, cfg = self.scene.model, self.scene, self.config
+        own = set()
+        for g in sc.tree_geom_ids:
+            if sc.geom_shoot[g] >= 0 and m.geom_contype[g] != 0 and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                c = self._geom_obstacle(g, False)
+                if segment_point_distance(c.p0, c.p1, pick) < cfg.obstacle_exclusion_m:
+                    own.add(int(sc.geom_shoot[g]))
+        out: list[Obstacle] = []
+        for g in sc.tree_geom_ids:
+            if m.geom_contype[g] == 0 or int(sc.geom_shoot[g]) in own:
                 continue
-            p0, p1 = centre - axis, centre + axis
-            dist = segment_point_distance(p0, p1, p)
-            if exclusion_m < dist < cfg.obstacle_radius_m:
-                out.append(Capsule(p0.copy(), p1.copy(), radius))
+            o = self._geom_obstacle(g, True, leaf_boxes=True)
+            if o is None or obstacle_distance_m(o, pick) >= cfg.obstacle_radius_m:
+                continue
+            if isinstance(o, Capsule) and segment_point_distance(o.p0, o.p1, pick) <= cfg.obstacle_exclusion_m:
+                continue
+            out.append(o)
         return out
 
     def _gt_index(self, shoot_id: int | None, pick_est: np.ndarray) -> int | None:
@@ -349,12 +386,13 @@ class Episode:
 
         With obstacles, the approach axis is turned about the stem (about the vertical when it is unknown) by each
         of approach_turns_deg in turn, the axis from the base (turn 0) first; if that is unreachable, so is the
-        point (the turns seek clearance, not reach); else the first reachable turn whose joint paths from the
-        current command through the poses to the cut keep approach_clearance_m from the leaves, twigs and other
-        stems (sim.ik.ClearanceModel) is taken, or the reachable one that intrudes least; a turn whose transfer turns
-        a joint more than approach_turn_extra_rad beyond turn 0's is not taken. With `first_turn_deg` (re-planning
-        for the fused point where the arm stands) only that turn is tried. Without obstacles (the scorer's scope)
-        only the axis from the base is tried."""
+        point (the turns seek clearance, not reach); else the first reachable turn whose approach (the joint path
+        from the observation pose, with `standoff`, through the pre-cut pose to the cut) comes no more than
+        approach_max_intrusion_m inside approach_clearance_m of `approach_obstacles` (sim.ik.ClearanceModel) is
+        taken, or the reachable one that intrudes least; a turn whose transfer from the current command turns a
+        joint more than approach_turn_extra_rad beyond turn 0's is not taken (the transfer itself is checked by
+        `transfer`). With `first_turn_deg` (re-planning for the fused point where the arm stands) only that turn
+        is tried. Without obstacles (the scorer's scope) only the axis from the base is tried."""
         cfg = self.config
         standoff = self.observe_pose == "standoff" if standoff is None else standoff
         axis0 = approach_axis(pick, self.base, stem)
@@ -369,7 +407,7 @@ class Episode:
             first = turns = [float(first_turn_deg)]
         with self.timer.stage("ik"):
             self.ik.set_obstacles(self.obstacles_near(pick) if with_obstacles else [])
-            clear = (ClearanceModel(cfg.scene.arm, self.obstacles_near(pick, leaves=True), cfg.approach_clearance_m,
+            clear = (ClearanceModel(cfg.scene.arm, self.approach_obstacles(pick), cfg.approach_clearance_m,
                                     self.ik.fovy_deg)
                      if with_obstacles and cfg.approach_clearance_m > 0 and len(turns) > len(first) else None)
             best = None
@@ -383,16 +421,16 @@ class Episode:
                 plan["turn_deg"] = float(turn)
                 if clear is None:
                     return plan
-                q = [self.controller.q_cmd] + ([plan["q_obs"]] if standoff else []) + [plan["q_pre"], plan["q_cut"]]
-                span = float(np.max(np.abs(q[1] - q[0])))
+                q = ([plan["q_obs"]] if standoff else []) + [plan["q_pre"], plan["q_cut"]]
+                span = float(np.max(np.abs(q[0] - self.controller.q_cmd)))
                 if turn == 0.0:
                     span0 = span
                 elif span > span0 + cfg.approach_turn_extra_rad:
                     continue
-                plan["intrusion_m"] = clear.path_intrusion_m(q, 6)
+                plan["intrusion_m"] = clear.path_intrusion_m(q, APPROACH_SAMPLES)
                 if best is None or plan["intrusion_m"] < best["intrusion_m"]:
                     best = plan
-                if plan["intrusion_m"] <= 0.0:
+                if plan["intrusion_m"] <= cfg.approach_max_intrusion_m:
                     break
         return best
 
@@ -616,6 +654,7 @@ class Episode:
                 break
         if plan is None:
             return stop(self._unreachable_note(gt))
+        res.approach_turn_deg = plan["turn_deg"]
         self.controller.ignore_geoms[:] = (sc.geom_shoot == gi) if gi is not None else False
         self._set_state(State.PRECUT)
         if not at_precut:  # observed from the standoff pose: transfer to the pre-cut pose

@@ -92,19 +92,23 @@ class EpisodeConfig(Checked):
     obstacle_exclusion_m: float = spec(0.03, non_negative("m", 1.0), "... except those this close to the pick point "
                                                                      "(the blades must reach it)")
     leaf_obstacles: bool = spec(False, Flag(), "leaves (capsules along their longest side) join the IK's obstacles")
-    # Leaf-aware approach (docs/harvest.md "Leaf-aware approach turns"): with more than one turn the planner turns the
-    # approach axis about the stem to the first turn whose transfer and approach keep clear of the leaves and wood
-    # around the target (checked on sim.ik.ClearanceModel, not as IK constraints, so no pose becomes unreachable).
-    # Off by default: on fresh seeds 800-809 / 900-909 it took the targets with contacts from 25 to 21 but the
-    # contact events from 98 to 270 (the turned arm rubs longer where it does touch)
-    approach_turns_deg: tuple[float, ...] = spec((0.0,), Seq(Number(-90.0, 90.0, unit="deg"), min_length=1),
+    # Leaf-aware approach (docs/harvest.md "Approach turns round the leaves (session 19)"): the planner turns the
+    # approach axis about the stem to the first turn whose approach (observation or pre-cut pose to the cut) keeps
+    # clear of the leaves (as thin boxes), twigs and other shoots round the target (checked on sim.ik.ClearanceModel,
+    # not as IK constraints, so no pose becomes unreachable). On by default since session 19: fresh seeds 4300-4319 at
+    # 3 m/s, oracle 130/144 both ways, contact events 105 -> 82; ECS-Tea 121/150 -> 123/148, cycle 1.91 -> 1.84 s
+    approach_turns_deg: tuple[float, ...] = spec((0.0, 20.0, -20.0, 40.0, -40.0),
+                                                 Seq(Number(-90.0, 90.0, unit="deg"), min_length=1),
                                                  "turns of the approach axis about the stem, tried in this order "
                                                  "(0: from the arm base, always first; the scorer's reachability "
-                                                 "uses 0 alone), e.g. [0, 20, -20, 40, -40]")
-    approach_clearance_m: float = spec(0.03, non_negative("m", 0.5),
-                                       "the planner takes the first turn whose transfer and approach keep this far "
-                                       "from every leaf, twig and other stem (else the least intruding reachable "
-                                       "one); 0 = the first reachable turn")
+                                                 "uses 0 alone); [0] = no turns")
+    approach_clearance_m: float = spec(0.01, non_negative("m", 0.5),
+                                       "the planner takes the first turn whose approach comes no more than "
+                                       "approach_max_intrusion_m inside this distance of the leaves (as thin "
+                                       "boxes), twigs and other shoots round the pick point (else the least "
+                                       "intruding reachable turn); 0 = the first reachable turn")
+    approach_max_intrusion_m: float = spec(0.02, non_negative("m", 10.0),
+                                           "summed over the approach's checked configurations (8 a segment)")
     approach_turn_extra_rad: float = spec(0.3, non_negative("rad", 10.0),
                                           "a turn is not taken if its transfer turns a joint more than this beyond "
                                           "turn 0's (a longer sweep through the canopy, a longer cycle)")

@@ -65,6 +65,7 @@ def target_entry(t) -> dict:
                 "along_stem_mm": _num(t.cut_along_stem_mm, 4), "beside_stem_mm": _num(t.cut_beside_stem_mm, 4),
                 "success": bool(t.cut_success), "trigger": t.cut_trigger, "retries": t.retries},
         "transfer_backoff_m": [_num(x, 4) for x in t.transfer_backoff_m],
+        "approach_turn_deg": _num(t.approach_turn_deg, 2),
         "cycle_time_s": _num(t.cycle_time_s, 4),
         "arm_tree_contacts": int(t.contacts),
         "arm_tree_contact_events": list(t.contact_events),

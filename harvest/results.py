@@ -33,6 +33,7 @@ class TargetResult:
     retries: int = 0  # sensed cuts retried because no stem came into the mouth (cut_retries)
     transfer_backoff_m: tuple[float, float] = (0.0, 0.0)  # the transfer into the observation backed out this far at
     # its (start, goal) to keep clear of the leaves (harvest.transfer; (0, 0): the joint-space line)
+    approach_turn_deg: float = 0.0  # the approach axis turned this far about the stem from the base's (approach_turns_deg)
     cut_trigger: str | None = None  # the sensed cut: "beam" (the beams closed the blades), "timeout"; None without
     cycle_time_s: float = float("nan")
     contacts: int = 0

@@ -84,6 +84,20 @@ class Capsule:
     name: str = ""
 
 
+@dataclass(frozen=True)
+class Box:
+    """A static obstacle: box centred at `centre` (world, m) with its axes the columns of `rot` and half-sizes `half_m`
+    (m) along them (e.g. a leaf's bounding box: thin across its blade)."""
+
+    centre: np.ndarray
+    rot: np.ndarray
+    half_m: np.ndarray
+    name: str = ""
+
+
+Obstacle = Capsule | Box
+
+
 def angle_between(a: np.ndarray, b: np.ndarray) -> float:
     """Angle in rad between two (not necessarily unit) vectors."""
     c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
@@ -98,29 +112,47 @@ def segment_point_distance(p0: np.ndarray, p1: np.ndarray, x: np.ndarray) -> flo
     return float(np.linalg.norm(p0 + t * d - x))
 
 
-def build_ik_model(arm: ArmConfig, fovy_deg: float, obstacles: list[Capsule] = (),
+def obstacle_distance_m(o: Obstacle, x: np.ndarray) -> float:
+    """Distance from point x to the surface of a capsule or box (negative inside a box, 0 inside a capsule's core)."""
+    x = np.asarray(x, float)
+    if isinstance(o, Box):
+        q = np.abs(np.asarray(o.rot, float).T @ (x - np.asarray(o.centre, float))) - np.asarray(o.half_m, float)
+        return float(np.linalg.norm(np.maximum(q, 0.0)) + min(float(q.max()), 0.0))
+    return max(0.0, segment_point_distance(np.asarray(o.p0, float), np.asarray(o.p1, float), x) - o.radius_m)
+
+
+def build_ik_model(arm: ArmConfig, fovy_deg: float, obstacles: Sequence[Obstacle] = (),
                    margin_m: float = 0.0) -> mujoco.MjModel:
-    """The arm (as in sim.arm) plus static capsules named obs0..obsM-1 in the world body (with a collision
-    margin of `margin_m`: arm-capsule pairs closer than that are reported as contacts with their distance)."""
+    """The arm (as in sim.arm) plus static obstacles (capsules, boxes) named obs0..obsM-1 in the world body (with a
+    collision margin of `margin_m`: arm-obstacle pairs closer than that are reported as contacts with their
+    distance)."""
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
     add_arm(spec, arm, fovy_deg)
     for i, c in enumerate(obstacles):
-        spec.worldbody.add_geom(name=f"obs{i}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                                fromto=[*np.asarray(c.p0, float), *np.asarray(c.p1, float)],
-                                size=[max(c.radius_m, 1e-4), 0, 0], contype=1, conaffinity=0, margin=margin_m)
+        if isinstance(c, Box):
+            quat = np.zeros(4)
+            mujoco.mju_mat2Quat(quat, np.ascontiguousarray(c.rot, float).reshape(9))
+            spec.worldbody.add_geom(name=f"obs{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=np.asarray(c.centre, float),
+                                    quat=quat, size=np.maximum(np.asarray(c.half_m, float), 1e-4), contype=1,
+                                    conaffinity=0, margin=margin_m)
+        else:
+            spec.worldbody.add_geom(name=f"obs{i}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                                    fromto=[*np.asarray(c.p0, float), *np.asarray(c.p1, float)],
+                                    size=[max(c.radius_m, 1e-4), 0, 0], contype=1, conaffinity=0, margin=margin_m)
     return spec.compile()
 
 
 class ClearanceModel:
-    """How close the arm comes to static capsules (e.g. the leaves and wood around a target) along joint paths: a
-    query of the IK's arm model, not a constraint of the IK (the planner ranks motions with it).
+    """How close the arm comes to static obstacles (capsules, boxes: e.g. the leaves and wood around a target) along
+    joint paths: a query of the IK's arm model, not a constraint of the IK (the planner ranks motions with it).
 
-    `clearance_m(q)` is the smallest distance between an arm geom and a capsule at q, capped at `margin_m` (MuJoCo's
-    collision detection with the capsules' margins); `intrusion_m(qs)` sums margin_m - clearance over joint
-    configurations: 0 when the whole path keeps margin_m from every capsule."""
+    `clearance_m(q)` is the smallest distance between an arm geom and an obstacle at q, capped at `margin_m`
+    (MuJoCo's collision detection with the obstacles' margins); `intrusion_m(qs)` sums margin_m - clearance over
+    joint configurations: 0 when the whole path keeps margin_m from every obstacle."""
 
-    def __init__(self, arm: ArmConfig, obstacles: list[Capsule], margin_m: float, fovy_deg: float = 43.0) -> None:
+    def __init__(self, arm: ArmConfig, obstacles: Sequence[Obstacle], margin_m: float,
+                 fovy_deg: float = 43.0) -> None:
         if not margin_m > 0:
             raise ValueError(f"ClearanceModel: margin_m must be > 0, not {margin_m!r}")
         self.margin_m = float(margin_m)
@@ -131,7 +163,7 @@ class ClearanceModel:
         self.data = mujoco.MjData(self.model)
 
     def clearance_m(self, q: np.ndarray) -> float:
-        """Smallest arm-capsule distance at joint angles q (negative: penetration), at most margin_m."""
+        """Smallest arm-obstacle distance at joint angles q (negative: penetration), at most margin_m."""
         if not self.obstacles:
             return self.margin_m
         d = self.data
@@ -146,7 +178,7 @@ class ClearanceModel:
         return min(self.margin_m, float(d.contact.dist[:n][hit].min())) if hit.any() else self.margin_m
 
     def intrusion_m(self, qs) -> float:
-        """Sum over the configurations of how far each comes inside margin_m of a capsule (0: clear)."""
+        """Sum over the configurations of how far each comes inside margin_m of an obstacle (0: clear)."""
         return float(sum(self.margin_m - self.clearance_m(q) for q in qs))
 
     def path_intrusion_m(self, qs: Sequence[np.ndarray], samples: int) -> float:
@@ -196,8 +228,8 @@ class ArmIK:
         self.posture.set_target(self.nominal_q)
 
     # ------------------------------------------------------------------ model
-    def set_obstacles(self, obstacles: list[Capsule]) -> None:
-        """Rebuild the IK model with these static capsules (an empty list removes collision avoidance)."""
+    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
+        """Rebuild the IK model with these static obstacles (an empty list removes collision avoidance)."""
         self.obstacles = list(obstacles)
         self._clearance: ClearanceModel | None = None
         self.model = build_ik_model(self.arm, self.fovy_deg, self.obstacles)

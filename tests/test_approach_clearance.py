@@ -1,6 +1,6 @@
 """The leaf-aware approach (issue 11, zero arm-tree contacts before the cut): sim.ik.ClearanceModel measures how
-close the arm comes to static capsules, and the episode's planner turns the approach axis about the stem to a turn
-whose transfer and approach keep clear of them."""
+close the arm comes to static capsules and boxes, and the episode's planner turns the approach axis about the stem
+to a turn whose approach keeps clear of them."""
 
 import math
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sim.arm import ArmConfig
-from sim.ik import ArmIK, Capsule, ClearanceModel, joint_path
+from sim.ik import ArmIK, Box, Capsule, ClearanceModel, joint_path, obstacle_distance_m, segment_point_distance
 from sim.rotations import axis_rotation
 
 
@@ -56,7 +56,8 @@ def test_the_planner_turns_the_approach_away_from_a_leaf_in_its_way():
     """A 2 mm leaf capsule across the base's approach line, 8 cm before a reachable pick point of the CI scene: the
     axis from the base (turn 0) passes it with the blades, so the planner takes another turn; by hand, a turn of
     40 deg puts the blade tips' line 8 sin 40 = 5.1 cm from the leaf at its nearest, 3.9 cm once the blades' outer
-    edges (1 cm off the axis) and the leaf's radius are taken off, more than the 3 cm margin."""
+    edges (1 cm off the axis) and the leaf's radius are taken off, more than a 3 cm margin (asked for here with no
+    intrusion allowed; the defaults are 1 cm and 2 cm summed)."""
     import dataclasses
     from pathlib import Path
 
@@ -66,10 +67,12 @@ def test_the_planner_turns_the_approach_away_from_a_leaf_in_its_way():
 
     scene = SceneConfig.from_toml(Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml")
     cfg = EpisodeConfig(scene=scene, detector="oracle", approach_turns_deg=(0.0, 20.0, -20.0, 40.0, -40.0),
-                        approach_turn_extra_rad=10.0)  # the turns on (off by default), any transfer span
+                        approach_clearance_m=0.03, approach_max_intrusion_m=0.0,
+                        approach_turn_extra_rad=10.0)  # any transfer span
     ep = Episode(cfg)
     try:
-        ep.obstacles_near = lambda p, leaves=None: []  # nothing else in the way: the leaf alone decides
+        ep.obstacles_near = lambda p, leaves=None: []  # nothing in the IK's way
+        ep.approach_obstacles = lambda p: []  # nothing else in the approach's: the leaf alone decides
         kp = ep.scene.keypoints_world()
         pick = next(k[PICK_INDEX] for k in kp if ep._plan(k[PICK_INDEX], None) is not None)
         straight = ep._plan(pick, None)
@@ -79,9 +82,9 @@ def test_the_planner_turns_the_approach_away_from_a_leaf_in_its_way():
         across /= np.linalg.norm(across)
         c = pick - 0.08 * a0
         leaf = Capsule(c - 0.004 * across, c + 0.004 * across, 0.002)
-        ep.obstacles_near = lambda p, leaves=None: [leaf] if leaves else []
+        ep.approach_obstacles = lambda p: [leaf]
         clear = ClearanceModel(cfg.scene.arm, [leaf], cfg.approach_clearance_m)
-        q = [ep.controller.q_cmd, straight["q_pre"], straight["q_cut"]]
+        q = [straight["q_pre"], straight["q_cut"]]
         assert clear.intrusion_m([x for a, b in zip(q[:-1], q[1:]) for x in joint_path(a, b, 6)]) > 0
         plan = ep._plan(pick, None)
         # with the default limit, no turn whose transfer turns a joint more than 0.3 rad beyond turn 0's is taken
@@ -151,3 +154,77 @@ def test_the_next_target_is_the_reachable_candidate_nearest_the_cutter_or_the_ba
         assert second is (b if order == "cutter" else a) and ep.unreachable == before + 1 and cands == []
     finally:
         ep.scene.close()
+
+
+def test_clearance_to_a_box_face_on_in_front_of_the_blades_is_its_distance_less_half_its_thickness():
+    """A thin box (a leaf's bounding box) d in front of the cutter site, square to the tool axis and wider than the
+    blades: the blades' front faces lie in the site's plane, so the clearance is d - h (h its half-thickness)."""
+    arm = ArmConfig()
+    ik = ArmIK(arm)
+    q = ik.nominal_q
+    p, R = _cutter_frame(ik, q)
+    for d, h in ((0.05, 0.001), (0.02, 0.003)):
+        box = Box(p + d * R[:, 2], R, np.array([0.02, 0.02, h]))
+        assert ClearanceModel(arm, [box], 0.1).clearance_m(q) == pytest.approx(d - h, abs=3e-4)
+        assert ClearanceModel(arm, [box], 0.01).intrusion_m([q]) == pytest.approx(max(0.0, 0.01 - (d - h)), abs=3e-4)
+
+
+def test_obstacle_distance_is_the_distance_to_the_surface_by_hand():
+    box = Box(np.zeros(3), np.eye(3), np.array([1.0, 2.0, 3.0]))
+    assert obstacle_distance_m(box, [3.0, 0.0, 0.0]) == pytest.approx(2.0)
+    assert obstacle_distance_m(box, [2.0, 3.0, 0.0]) == pytest.approx(math.sqrt(2.0))
+    assert obstacle_distance_m(box, [0.0, 0.0, 0.0]) == pytest.approx(-1.0)  # inside: to the nearest face
+    turned = Box(np.array([1.0, 0, 0]), axis_rotation(np.array([0, 0, 1.0]), math.pi / 2), np.array([1.0, 2.0, 3.0]))
+    assert obstacle_distance_m(turned, [1.0, 3.0, 0.0]) == pytest.approx(2.0)  # its 1 m half-size now along y
+    cap = Capsule(np.zeros(3), np.array([1.0, 0, 0]), 0.1)
+    assert obstacle_distance_m(cap, [0.5, 1.0, 0.0]) == pytest.approx(0.9)
+    assert obstacle_distance_m(cap, [2.0, 0.0, 0.0]) == pytest.approx(0.9)
+    assert obstacle_distance_m(cap, [0.5, 0.05, 0.0]) == 0.0
+
+
+def test_the_approach_is_checked_against_every_leaf_as_a_box_but_those_of_the_shoot_being_cut():
+    """approach_obstacles(pick) of a CI-scene shoot: no geom of that shoot (its leaves go with the cut), every other
+    leaf within obstacle_radius_m of the pick point as its bounding box (the mesh's box in the geom's frame), the
+    stems and wood as capsules, but none that passes within obstacle_exclusion_m of the pick point (the carrying
+    twig: the blades must reach the stem beside it)."""
+    from pathlib import Path
+
+    import mujoco
+
+    from harvest.episode import Episode, EpisodeConfig
+    from sim.keypoints import PICK_INDEX
+    from sim.scene import SceneConfig
+
+    scene = SceneConfig.from_toml(Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml")
+    ep = Episode(EpisodeConfig(scene=scene, detector="oracle", obstacle_radius_m=0.15))
+    try:
+        sc = ep.scene
+        m, d = sc.model, sc.data
+        pick = sc.keypoints_world()[0, PICK_INDEX]
+        got = ep.approach_obstacles(pick)
+        boxes = {tuple(np.round(o.centre, 9)) for o in got if isinstance(o, Box)}
+        expected_in, expected_out = set(), set()
+        near_wood = []
+        for g in sc.tree_geom_ids:
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE and sc.geom_shoot[g] < 0:
+                axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * m.geom_size[g, 1]
+                if segment_point_distance(d.geom_xpos[g] - axis, d.geom_xpos[g] + axis, pick) <= 0.03:
+                    near_wood.append(g)
+            if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+                continue
+            R = d.geom_xmat[g].reshape(3, 3)
+            centre = d.geom_xpos[g] + R @ m.geom_aabb[g, :3]
+            local = np.abs(R.T @ (pick - centre)) - m.geom_aabb[g, 3:]
+            dist = np.linalg.norm(np.maximum(local, 0)) + min(local.max(), 0)
+            key = tuple(np.round(centre, 9))
+            if sc.geom_shoot[g] == 0:
+                expected_out.add(key)
+            elif dist < 0.15:
+                expected_in.add(key)
+    finally:
+        ep.scene.close()
+    assert expected_out and expected_in
+    assert boxes == expected_in and not boxes & expected_out
+    capsules = [o for o in got if isinstance(o, Capsule)]
+    assert capsules and all(segment_point_distance(c.p0, c.p1, pick) > 0.03 for c in capsules)
+    assert near_wood  # the carrying twig passes that close, and is left out
