@@ -717,7 +717,11 @@ class Episode:
         kp = np.where(np.isfinite(loc.keypoints_world), loc.keypoints_world, cand.keypoints_world)
         kp[PICK_INDEX] = pick
         again = dataclasses.replace(cand, keypoints_world=kp)
-        plan = self._plan(again.pick_world, None, first_turn_deg=plan["turn_deg"])
+        for t in dict.fromkeys([plan["turn_deg"], 0.0]):  # its own turn, else the base's (as in `attempt`)
+            nxt = self._plan(again.pick_world, None, first_turn_deg=t)
+            if nxt is not None:
+                break
+        plan = nxt
         if plan is None:
             return stop("no stem in the cutter's mouth within the wait, and no plan to try again")
         return self.attempt(again, plan, retries - 1, since)

@@ -228,3 +228,41 @@ def test_the_approach_is_checked_against_every_leaf_as_a_box_but_those_of_the_sh
     capsules = [o for o in got if isinstance(o, Capsule)]
     assert capsules and all(segment_point_distance(c.p0, c.p1, pick) > 0.03 for c in capsules)
     assert near_wood  # the carrying twig passes that close, and is left out
+
+
+def test_a_retry_whose_turn_is_unreachable_now_tries_the_base_axis():
+    """After a sensed cut that saw no stem, the retry re-plans on the turn the arm stands on and, if that is out of
+    reach from where it backed off, on the base's axis (turn 0), as the first re-plan does; only if neither is
+    reachable is the target given up."""
+    import types
+    from pathlib import Path
+
+    from harvest.episode import Episode, EpisodeConfig
+    from harvest.survey import Candidate
+    from sim.keypoints import PICK_INDEX
+    from sim.scene import SceneConfig
+
+    scene = SceneConfig.from_toml(Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml")
+    ep = Episode(EpisodeConfig(scene=scene, detector="oracle"))
+    try:
+        kp = np.zeros((8, 3))
+        cand = Candidate(kp, score=0.9, pick_conf=0.9)
+        loc = types.SimpleNamespace(keypoints_world=kp.copy())
+        asked = []
+        ep._retreat = lambda pick, plan: None
+        ep.attempt = lambda c, plan, retries, since: ("attempted", plan["turn_deg"], retries)
+        ep._plan = lambda p, stem, first_turn_deg=None, **k: (asked.append(first_turn_deg) or
+                                                             (None if first_turn_deg == 20.0 else
+                                                              {"turn_deg": first_turn_deg}))
+        got = ep._retry(cand, loc, kp[PICK_INDEX], {"turn_deg": 20.0}, 1, (0.0, 0, 0, 0), lambda note: note)
+        assert got == ("attempted", 0.0, 0) and asked == [20.0, 0.0]
+        asked.clear()
+        ep._plan = lambda p, stem, first_turn_deg=None, **k: asked.append(first_turn_deg)  # nothing reachable
+        got = ep._retry(cand, loc, kp[PICK_INDEX], {"turn_deg": 20.0}, 1, (0.0, 0, 0, 0), lambda note: note)
+        assert got.startswith("no stem in the cutter's mouth") and asked == [20.0, 0.0]
+        asked.clear()
+        ep._plan = lambda p, stem, first_turn_deg=None, **k: asked.append(first_turn_deg) or {"turn_deg": 0.0}
+        ep._retry(cand, loc, kp[PICK_INDEX], {"turn_deg": 0.0}, 1, (0.0, 0, 0, 0), lambda note: note)
+        assert asked == [0.0]  # on the base's axis already: asked once
+    finally:
+        ep.scene.close()
