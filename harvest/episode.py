@@ -280,9 +280,9 @@ class Episode:
         for g in self.scene.tree_geom_ids:
             if m.geom_contype[g] == 0:  # removed from the scene
                 continue
-            c = self._geom_obstacle(g, leaves)
+            c = self._geom_obstacle(g, leaves)  # a capsule of its own (no box without leaf_boxes)
             if c is not None and exclusion_m < segment_point_distance(c.p0, c.p1, p) < cfg.obstacle_radius_m:
-                out.append(Capsule(c.p0.copy(), c.p1.copy(), c.radius_m))
+                out.append(c)
         return out
 
     def approach_obstacles(self, pick: np.ndarray) -> list[Obstacle]:
@@ -292,23 +292,16 @@ class Episode:
         the wood and stems that pass that close (the twig carrying the shoot: the blades must reach the pick point
         beside it)."""
         m, sc, cfg = self.scene.model, self.scene, self.config
-        own = set()
+        copies = []  # (geom, its static copy) of every geom still on the tree
         for g in sc.tree_geom_ids:
-            if sc.geom_shoot[g] >= 0 and m.geom_contype[g] != 0 and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
-                c = self._geom_obstacle(g, False)
-                if segment_point_distance(c.p0, c.p1, pick) < cfg.obstacle_exclusion_m:
-                    own.add(int(sc.geom_shoot[g]))
-        out: list[Obstacle] = []
-        for g in sc.tree_geom_ids:
-            if m.geom_contype[g] == 0 or int(sc.geom_shoot[g]) in own:
-                continue
-            o = self._geom_obstacle(g, True, leaf_boxes=True)
-            if o is None or obstacle_distance_m(o, pick) >= cfg.obstacle_radius_m:
-                continue
-            if isinstance(o, Capsule) and segment_point_distance(o.p0, o.p1, pick) <= cfg.obstacle_exclusion_m:
-                continue
-            out.append(o)
-        return out
+            o = self._geom_obstacle(g, True, leaf_boxes=True) if m.geom_contype[g] != 0 else None
+            if o is not None:
+                copies.append((int(g), o))
+        near = {g: segment_point_distance(o.p0, o.p1, pick) for g, o in copies if isinstance(o, Capsule)}
+        own = {int(sc.geom_shoot[g]) for g, d in near.items() if sc.geom_shoot[g] >= 0 and d < cfg.obstacle_exclusion_m}
+        return [o for g, o in copies if int(sc.geom_shoot[g]) not in own
+                and obstacle_distance_m(o, pick) < cfg.obstacle_radius_m
+                and not near.get(g, math.inf) <= cfg.obstacle_exclusion_m]
 
     def _gt_index(self, shoot_id: int | None, pick_est: np.ndarray) -> int | None:
         """Scene index of the shoot a target is (oracle id, else the nearest true pick point still on the tree
@@ -433,6 +426,17 @@ class Episode:
                 if plan["intrusion_m"] <= cfg.approach_max_intrusion_m:
                     break
         return best
+
+    def _replan(self, pick: np.ndarray, turn_deg: float, stems: tuple[np.ndarray | None, ...],
+                standoff: bool | None = None) -> dict | None:
+        """`_plan` where the arm stands: on the turn it stands on first (so the approach does not swing round), with
+        each of `stems` in turn, then on the base's axis; None if none is reachable."""
+        for t in dict.fromkeys([turn_deg, 0.0]):
+            for stem in stems:
+                plan = self._plan(pick, stem, standoff=standoff, first_turn_deg=t)
+                if plan is not None:
+                    return plan
+        return None
 
     def _solve_plan(self, pick: np.ndarray, axis: np.ndarray, up: np.ndarray, standoff: bool,
                     rng: np.random.Generator | None) -> dict | None:
@@ -645,13 +649,7 @@ class Episode:
             return stop(f"not cut, not a tea shoot by its 3-D size ({why})")
         stem = loc.keypoints_world[LEAF3_NODE] - pick
         stem = stem if np.isfinite(stem).all() and np.linalg.norm(stem) > 1e-4 else None
-        # the turn the arm stands on first (so the approach does not swing round), with or without the fused stem;
-        # then the base's
-        for t in dict.fromkeys([plan["turn_deg"], 0.0]):
-            plan = (self._plan(pick, stem, standoff=False, first_turn_deg=t)
-                    or self._plan(pick, None, standoff=False, first_turn_deg=t))
-            if plan is not None:
-                break
+        plan = self._replan(pick, plan["turn_deg"], stems=(stem, None), standoff=False)
         if plan is None:
             return stop(self._unreachable_note(gt))
         res.approach_turn_deg = plan["turn_deg"]
@@ -717,11 +715,7 @@ class Episode:
         kp = np.where(np.isfinite(loc.keypoints_world), loc.keypoints_world, cand.keypoints_world)
         kp[PICK_INDEX] = pick
         again = dataclasses.replace(cand, keypoints_world=kp)
-        for t in dict.fromkeys([plan["turn_deg"], 0.0]):  # its own turn, else the base's (as in `attempt`)
-            nxt = self._plan(again.pick_world, None, first_turn_deg=t)
-            if nxt is not None:
-                break
-        plan = nxt
+        plan = self._replan(again.pick_world, plan["turn_deg"], stems=(None,))
         if plan is None:
             return stop("no stem in the cutter's mouth within the wait, and no plan to try again")
         return self.attempt(again, plan, retries - 1, since)
