@@ -64,6 +64,7 @@ from perception.pipeline import (
     predict_reverting,
     single_frame_world,
 )
+from sim.camera import in_image
 from sim.ik import (
     ArmIK,
     Box,
@@ -484,9 +485,10 @@ class Episode:
     def _servo_goal(self, loc: Localization, frames: list[Frame], pick: np.ndarray) -> Callable[[float | None],
                                                                                               np.ndarray]:
         """The goal the servoed approach asks every control tick with the time left on its path: while the pick
-        point is beyond the camera's minimum depth range, a new frame per tick re-fuses the last N frames (the
-        same pipeline, the target re-acquired in a tight gate); the goal is the pick point predicted at the cut,
-        from the last fused state and the window's mean, over the time from the last frame to the cut."""
+        point is beyond the camera's minimum depth range and projects servo_frame_margin_px inside the image, a new
+        frame per tick re-fuses the last N frames (the same pipeline, the target re-acquired in a tight gate); the
+        goal is the pick point predicted at the cut, from the last fused state and the window's mean, over the time
+        from the last frame to the cut."""
         cfg = self.config
         lc = cfg.localization
         state = {"p": pick.copy(), "mean": np.asarray(loc.mean_world[PICK_INDEX], float), "t": frames[-1].t}
@@ -504,10 +506,14 @@ class Episode:
         def across(p: np.ndarray) -> np.ndarray:
             return height_held(p, pick, stem) if held else p
         speed = cfg.controller.approach_speed_m_s
+        margin = cfg.servo_frame_margin_px
+
+        def in_view(p: np.ndarray, T: np.ndarray) -> bool:
+            return margin < 0 or in_image(self.scene.intrinsics, T, p, margin)
 
         def goal(remaining_s: float | None) -> np.ndarray:
             T = window[-1].T_world_camera
-            if float((state["p"] - T[:3, 3]) @ T[:3, 2]) > min_z:
+            if float((state["p"] - T[:3, 3]) @ T[:3, 2]) > min_z and in_view(state["p"], T):
                 window.append(self.capture())
                 del window[0]
                 new = self._localize(window, state["p"], self.reacquire_gate_m())

@@ -130,6 +130,12 @@ class EpisodeConfig(Checked):
     # between stem nodes (docs/harvest.md "Where the blades close on a missed cut")
     servo_hold_height: bool = spec(False, Flag(), "servo: a re-fusion moves the goal only across the observed stem; "
                                                   "its height along the stem stays the observation's")
+    # Session 20: from the pre-cut pose in, the pick point leaves the image's lower edge (the camera rides above the
+    # cutter) while it is still beyond min_z; the pick keypoint's track then slides up the thin stem (LK's aperture
+    # problem on a line) and a re-fusion moves the goal 20-40 mm up the stem (docs/harvest.md, session 20)
+    servo_frame_margin_px: float = spec(16.0, Number(-1.0, 200.0, unit="px"),
+                                        "servo: re-fuse from a new frame only while the goal projects at least this "
+                                        "far inside the image (-1: to min_z whatever the pixel)")
     servo_window_m: float = spec(0.004, non_negative("m"), "servo: cut once the predicted pick point is this close ...")
     servo_hold_max_s: float = spec(0.2, non_negative("s"), "... or this long after the approach path ends")
     cut_retries: int = spec(1, integer(0, 5), "servo with the cut sensor: when the wait runs out with no stem in the "

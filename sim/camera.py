@@ -127,3 +127,11 @@ def project(intr: CameraIntrinsics, T_world_camera: np.ndarray, points_world: np
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
     p = (np.asarray(points_world, float) - t) @ R  # (..., 3) camera frame: R^T (p - t)
     return project_point_to_pixel(intr, p), p[..., 2]
+
+
+def in_image(intr: CameraIntrinsics, T_world_camera: np.ndarray, point_world: np.ndarray, margin_px: float) -> bool:
+    """Whether a world point lies in front of the camera and projects at least margin_px inside the image's edges."""
+    px, z = project(intr, T_world_camera, point_world)
+    if not (z > 0 and np.isfinite(px).all()):
+        return False
+    return bool(margin_px <= px[0] <= intr.width - 1 - margin_px and margin_px <= px[1] <= intr.height - 1 - margin_px)
