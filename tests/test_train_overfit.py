@@ -10,7 +10,7 @@ import sim  # noqa: F401
 
 torch.set_num_threads(1)
 IMGSZ = 192
-STEPS = 120
+STEPS = 160
 
 
 @pytest.fixture(scope="module")
