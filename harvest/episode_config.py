@@ -109,7 +109,10 @@ class EpisodeConfig(Checked):
                                        "intruding reachable turn); 0 = the first reachable turn")
     approach_max_intrusion_m: float = spec(0.02, non_negative("m", 10.0),
                                            "summed over the approach's checked configurations (8 a segment)")
-    approach_turn_extra_rad: float = spec(0.3, non_negative("rad", 10.0),
+    # 0.3 -> 0.6 rad in session 21: turn 0 of a traced miss (ECS-Tea, seed 4913, shoot 5, 3 m/s) intruded 0.15 m
+    # and its +-20 deg turns were refused for 0.30 and 0.36 rad more than turn 0's span; the blades then met a leaf
+    # of the carrying twig 85 mm out and pushed the shoot 40 mm away (docs/harvest.md, session 21)
+    approach_turn_extra_rad: float = spec(0.6, non_negative("rad", 10.0),
                                           "a turn is not taken if its transfer turns a joint more than this beyond "
                                           "turn 0's (a longer sweep through the canopy, a longer cycle)")
     # base by default. `cutter` (nearest the cutter where it stands: shorter transfers) shortened the cycle by 0.03-0.07 s

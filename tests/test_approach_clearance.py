@@ -87,8 +87,9 @@ def test_the_planner_turns_the_approach_away_from_a_leaf_in_its_way():
         q = [straight["q_pre"], straight["q_cut"]]
         assert clear.intrusion_m([x for a, b in zip(q[:-1], q[1:]) for x in joint_path(a, b, 6)]) > 0
         plan = ep._plan(pick, None)
-        # with the default limit, no turn whose transfer turns a joint more than 0.3 rad beyond turn 0's is taken
-        ep.config = dataclasses.replace(cfg, approach_turn_extra_rad=EpisodeConfig().approach_turn_extra_rad)
+        # with a limit of 0.3 rad (the default until session 21), no turn whose transfer turns a joint more than
+        # that beyond turn 0's is taken
+        ep.config = dataclasses.replace(cfg, approach_turn_extra_rad=0.3)
         limited = ep._plan(pick, None)
     finally:
         ep.scene.close()
