@@ -252,7 +252,7 @@ class ArmController:
                 pairs, mine = self._contact_pairs() if sc.data.ncon else (set(), set())
                 new, new_mine = pairs - self._pairs, mine - self._target_pairs
                 if new or new_mine:
-                    where = self.budget._stack[-1][0] if self.budget._stack else self.phase
+                    where = self.budget.current or self.phase
                     self.contact_events += len(new)
                     self.contact_log.extend((where, a, b) for a, b in sorted(new))
                     self.target_contact_log.extend((where, a, b) for a, b in sorted(new_mine))

@@ -367,8 +367,10 @@ class Episode:
             if self._plan(kp[PICK_INDEX], kp[LEAF3_NODE] - kp[PICK_INDEX], with_obstacles=False,
                           rng=score_rng) is not None:
                 self.in_scope.append(int(self.scene.shoot_ids[i]))
+        # shoot ids (the detector's, else the scorer's match: a scene index, mapped to its id)
         self.survey_hits = {c.shoot_id_hint if c.shoot_id_hint is not None else
-                            self._gt_index(None, c.pick_world) for c in cands}
+                            (None if (g := self._gt_index(None, c.pick_world)) is None else int(self.scene.shoot_ids[g]))
+                            for c in cands}
         return cands
 
     def _plan(self, pick: np.ndarray, stem: np.ndarray | None, with_obstacles: bool = True,

@@ -23,9 +23,9 @@ from gymnasium import spaces
 import sim  # noqa: F401, I001  (MUJOCO_GL before mujoco)
 from harvest.controller import ArmController
 from harvest.episode import Episode, EpisodeConfig
-from harvest.survey import LEAF3_NODE
 from perception.checks import Checked, OneOf, integer, non_negative, positive, spec
 from perception.errors import ConfigError
+from perception.keypoints import LEAF3_NODE
 from sim.arm import describe_arm
 from sim.keypoints import PICK_INDEX
 from sim.scene import Frame, Scene

@@ -35,6 +35,11 @@ class StageTimer:
             if self._stack:
                 self._stack[-1][2] += total
 
+    @property
+    def current(self) -> str | None:
+        """The innermost open stage's name (None outside every stage)."""
+        return self._stack[-1][0] if self._stack else None
+
     def wall_s(self) -> float:
         """Seconds of the clock since the timer was made."""
         return self.clock() - self.t0

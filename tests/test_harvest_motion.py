@@ -34,11 +34,15 @@ def test_approach_point_on_the_axis_is_a_straight_line():
 def test_stage_timer_on_a_simulated_clock_charges_the_innermost_stage():
     t = [0.0]
     timer = StageTimer(clock=lambda: t[0])
+    assert timer.current is None
     with timer.stage("observe:transfer"):
         t[0] += 0.4
         with timer.stage("observe:settle"):
             t[0] += 0.1
+            assert timer.current == "observe:settle"  # the innermost open stage
         t[0] += 0.05
+        assert timer.current == "observe:transfer"
+    assert timer.current is None
     with timer.stage("approach:linear"):
         t[0] += 0.3
     assert timer.seconds["observe:transfer"] == pytest.approx(0.45)
