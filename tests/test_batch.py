@@ -123,12 +123,14 @@ def test_a_failing_cell_is_recorded_and_the_rest_finish(tmp_path):
 
 
 def _fake_record(key, seed, detector, wind, outcomes):
-    """A finished episode's record with targets whose outcome is given ('ok', 'miss', 'note:<text>')."""
+    """A finished episode's record with targets whose outcome is given ('ok', 'miss', 'note:<text>'; a note ending
+    in 'not a shoot' is a candidate that matched no true shoot)."""
     targets = []
     for o in outcomes:
         ok = o == "ok"
         note = o[5:] if o.startswith("note:") else ""
-        targets.append({"shoot_id": 1, "detected": not note, "pick_error_mm": None if note else 3.0,
+        targets.append({"shoot_id": None if note.endswith("not a shoot") else 1, "detected": not note,
+                        "pick_error_mm": None if note else 3.0,
                         "cut": {"attempted": not note, "error_mm": 2.0 if ok else 15.0, "success": ok,
                                 "along_stem_mm": None if note else (1.2 if ok else 12.0),
                                 "beside_stem_mm": None if note else (1.6 if ok else 9.0)},
@@ -147,7 +149,8 @@ def _fake_record(key, seed, detector, wind, outcomes):
 def test_summary_pools_targets_over_seeds_and_counts_outcomes(tmp_path):
     recs = [_fake_record("a", 0, "oracle", 3.0, ["ok", "ok", "miss"]),
             _fake_record("b", 1, "oracle", 3.0, ["ok", "note:no pick-point depth"]),
-            _fake_record("c", 0, "oracle", 5.0, ["miss", "note:track lost (frame 3)"])]
+            _fake_record("c", 0, "oracle", 5.0, ["miss", "note:track lost (frame 3)"]),
+            _fake_record("d", 1, "oracle", 5.0, ["ok", "note:gate miss: no detection near it; not a shoot"])]
     summary = write_tables(recs, tmp_path)
     g3 = next(g for g in summary if g["settings"]["wind_speed_mps"] == 3.0)
     assert g3["episodes"] == 2 and g3["harvest"]["successes"] == 3 and g3["harvest"]["trials"] == 5
@@ -155,11 +158,17 @@ def test_summary_pools_targets_over_seeds_and_counts_outcomes(tmp_path):
     assert g3["detection"]["trials"] == 5 and g3["detection"]["successes"] == 4
     assert g3["cut"]["trials"] == 4 and g3["cut"]["successes"] == 3
     assert g3["outcomes"] == {"harvested": 3, "cut missed": 1, "no pick-point depth": 1}
+    assert g3["false_candidates"] == 0 and g3["harvest_true_shoots"] == g3["harvest"]
     g5 = next(g for g in summary if g["settings"]["wind_speed_mps"] == 5.0)
-    assert g5["outcomes"] == {"cut missed": 1, "track lost": 1}
+    assert g5["outcomes"] == {"cut missed": 1, "track lost": 1, "harvested": 1, "gate miss": 1}
+    # 1 of 4 targets harvested; one of the four was no shoot: 1 of the 3 true-shoot targets
+    assert (g5["harvest"]["successes"], g5["harvest"]["trials"]) == (1, 4) and g5["false_candidates"] == 1
+    assert (g5["harvest_true_shoots"]["successes"], g5["harvest_true_shoots"]["trials"]) == (1, 3)
+    assert "false candidates, lost targets above): 1; harvest of the true-shoot targets 33.3 %" in (
+        tmp_path / "summary.md").read_text()
     rows = _rows(tmp_path / "episodes.csv")
-    assert list(rows[0]) == list(EPISODE_COLUMNS) and [r["harvested"] for r in rows] == ["2", "1", "0"]
-    assert len(_rows(tmp_path / "targets.csv")) == 7
+    assert list(rows[0]) == list(EPISODE_COLUMNS) and [r["harvested"] for r in rows] == ["2", "1", "0", "1"]
+    assert len(_rows(tmp_path / "targets.csv")) == 9
     assert "3/5" in (tmp_path / "summary.md").read_text()
     assert json.loads((tmp_path / "summary.json").read_text())["groups"][0]["harvest"]["trials"] == 5
     # where the four attempted cuts at 3 m/s closed: three harvested (1.2 along, 1.6 beside), one missed (12, 9)

@@ -129,6 +129,11 @@ def summarize(records: Sequence[dict]) -> list[dict]:
             "episodes": len(recs), "failed_episodes": len(recs) - len(done),
             "seeds": sorted(r["settings"]["seed"] for r in recs),
             "harvest": _rate(sum(t["cut"]["success"] for t in targets), len(targets)),
+            # targets that matched no true shoot (a false detection, or a second placement of a shoot cut before):
+            # lost targets in `harvest`; `harvest_true_shoots` leaves them out (reported beside it, not instead)
+            "false_candidates": sum(t["shoot_id"] is None for t in targets),
+            "harvest_true_shoots": _rate(sum(t["cut"]["success"] for t in targets if t["shoot_id"] is not None),
+                                         sum(t["shoot_id"] is not None for t in targets)),
             "detection": _rate(len(detected), len(targets)),
             "localization": _rate(localized, len(detected)),
             "cut": _rate(sum(t["cut"]["success"] for t in attempted), len(attempted)),
@@ -183,6 +188,9 @@ def summary_markdown(summary: list[dict]) -> str:
         label = ", ".join(f"{k}={s[k]}" for k in SWEPT)
         hist = "; ".join(f"{k}: {v}" for k, v in g["outcomes"].items()) or "no targets"
         lines.append(f"- {label}: {hist}")
+        if g.get("false_candidates"):
+            lines.append(f"  - targets that were no true shoot (false candidates, lost targets above): "
+                         f"{g['false_candidates']}; harvest of the true-shoot targets {_pct(g['harvest_true_shoots'])}")
         mc = g.get("missed_cuts")
         if mc and mc["missed"]:
             lines.append(f"  - missed cuts on true shoots: {mc['missed']}; {mc['along_stem']} mostly along the stem (the "
