@@ -49,7 +49,15 @@ from harvest.episode_config import (
 )
 from harvest.metrics import cut_offset_mm
 from harvest.results import EpisodeResult, StationResult, TargetResult, cut_miss_note, shoot_parts_met
-from harvest.survey import LEAF3_NODE, Candidate, implausible_shoot, merge_candidates, ray_distance_m, shoot_distance_m
+from harvest.survey import (
+    LEAF3_NODE,
+    Candidate,
+    gate_offset_m,
+    implausible_shoot,
+    merge_candidates,
+    ray_distance_m,
+    shoot_distance_m,
+)
 from harvest.timing import StageTimer
 from harvest.transfer import TransferPath, clear_transfer
 from perception.deproject import Intrinsics
@@ -646,10 +654,10 @@ class Episode:
             return stop("gate miss: no detection near the predicted position")
         if not np.isfinite(pick).all():
             return stop(loc.reason)
-        # A different shoot would sit beside the surveyed one; the survey's depth error lies along the view ray.
-        view = frames[-1].T_world_camera[:3, 2]
-        shift = pick - cand.pick_world
-        if np.linalg.norm(shift - np.dot(shift, view) * view) > gate_m:
+        # A different shoot would sit beside the surveyed one; the survey's depth error lies along its view's ray.
+        by_ray = cfg.reacquire_gate_view == "survey" and cand.view_origin_m is not None
+        if gate_offset_m(cand.pick_world, pick, frames[-1].T_world_camera[:3, 2],
+                         cand.view_origin_m if by_ray else None) > gate_m:
             return stop("gate miss: the fused pick point left the re-acquisition gate")
         why = implausible_shoot(loc.keypoints_world, cfg.shoot_limits) if cfg.shoot_check else ""
         if why:

@@ -179,6 +179,13 @@ class EpisodeConfig(Checked):
                                                          "still air ...")
     reacquire_gate_per_wind2_m: float = spec(0.0025, non_negative("m"), "... plus this times the squared wind speed "
                                                                         "(drag, so sway, ~ U^2)")
+    # session 21: the observation's axis put a survey depth error across the gate (oracle seed 5003 shoot 6, fused
+    # 2.0 mm off, refused; ECS-Tea 5003 shoot 10): both then lie out of reach, which the survey's depth had hidden
+    reacquire_gate_view: str = spec("survey", OneOf(("observation", "survey")),
+                                    "the fused pick point must lie within the gate of the survey's across this "
+                                    "view's line of sight: the observation's (its last frame's axis) or the "
+                                    "survey's (the ray from the camera that placed the candidate through it, "
+                                    "along which the survey's depth error lies)")
     # A shoot the survey placed twice (one view's depth on an occluding leaf puts it 3-8 cm nearer) is two candidates;
     # once it is cut, the other one can only be a gate miss on a shoot that is gone. Seeds 900-909/1200-1209 at 3 m/s
     # (ECS-Tea): 11 of the 14 gate misses were such twins, 1-27 mm from the cut shoot's fused pick point; every other

@@ -92,6 +92,21 @@ def ray_distance_m(a_world: np.ndarray, origin_m: np.ndarray, b_world: np.ndarra
     return _median_known(np.linalg.norm(off - np.sum(off * u, axis=-1, keepdims=True) * u, axis=-1))  # of (8,)
 
 
+def gate_offset_m(survey_pick_m: np.ndarray, fused_pick_m: np.ndarray, view_axis: np.ndarray | None = None,
+                  survey_origin_m: np.ndarray | None = None) -> float:
+    """How far a fused pick point lies from the survey's across a line of sight (m): with `survey_origin_m`, from the
+    survey camera's ray through its pick point (along which the survey's depth error lies); else across
+    `view_axis` (a unit vector: the observation camera's axis)."""
+    p, q = np.asarray(survey_pick_m, float), np.asarray(fused_pick_m, float)
+    if survey_origin_m is not None:
+        return ray_distance_m(p[None], survey_origin_m, q[None])
+    if view_axis is None:
+        raise ValueError("gate_offset_m needs view_axis or survey_origin_m")
+    u = np.asarray(view_axis, float)
+    shift = q - p
+    return float(np.linalg.norm(shift - np.dot(shift, u) * u))
+
+
 def merge_candidates(found: list[tuple[Detection, np.ndarray]] | list[tuple[Detection, np.ndarray, np.ndarray]],
                      merge_gate_m: float = 0.03) -> list[Candidate]:
     """One candidate per shoot from (detection, world keypoints (8, 3)[, the view's camera position (3,)]) of all
