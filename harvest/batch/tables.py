@@ -122,6 +122,7 @@ def summarize(records: Sequence[dict]) -> list[dict]:
         localized = sum(p < r["report"]["config"]["localization_tolerance_m"] * 1000
                         for r in done for p in _picks(r["report"]["targets"]))
         attempted = [t for t in targets if t["cut"]["attempted"]]
+        true_shoots = [t for t in targets if t["shoot_id"] is not None]
         cycles = [t["cycle_time_s"] for t in attempted if t["cycle_time_s"] is not None]
         finite_picks = [p for p in picks if math.isfinite(p)]
         out.append({
@@ -131,9 +132,8 @@ def summarize(records: Sequence[dict]) -> list[dict]:
             "harvest": _rate(sum(t["cut"]["success"] for t in targets), len(targets)),
             # targets that matched no true shoot (a false detection, or a second placement of a shoot cut before):
             # lost targets in `harvest`; `harvest_true_shoots` leaves them out (reported beside it, not instead)
-            "false_candidates": sum(t["shoot_id"] is None for t in targets),
-            "harvest_true_shoots": _rate(sum(t["cut"]["success"] for t in targets if t["shoot_id"] is not None),
-                                         sum(t["shoot_id"] is not None for t in targets)),
+            "false_candidates": len(targets) - len(true_shoots),
+            "harvest_true_shoots": _rate(sum(t["cut"]["success"] for t in true_shoots), len(true_shoots)),
             "detection": _rate(len(detected), len(targets)),
             "localization": _rate(localized, len(detected)),
             "cut": _rate(sum(t["cut"]["success"] for t in attempted), len(attempted)),
