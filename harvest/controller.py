@@ -35,9 +35,11 @@ import mujoco
 import numpy as np
 
 from harvest.timing import StageTimer
-from perception.checks import Checked, Flag, Number, integer, non_negative, positive, spec
+from perception.checks import Checked, Flag, Number, OneOf, integer, non_negative, positive, spec
 from perception.errors import ConfigError
 from sim.ik import ArmIK
+
+COMMAND_SCALINGS = ("uniform", "per-joint")
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,12 @@ class ControllerConfig(Checked):
     command_speed_limit: bool = spec(True, Flag(), "Cartesian moves (approach, servo, retreat): each tick's joint "
                                                    "command moves at most max_joint_speed_rad_s / control_hz from "
                                                    "the last (the IK's own steps may jump further)")
+    # uniform since session 22: clipping each joint on its own bends the cutter's path where one joint saturates
+    # (near a stretched elbow: 43 mm off the asked path; docs/harvest.md "One joint at its speed")
+    command_speed_scaling: str = spec("uniform", OneOf(COMMAND_SCALINGS),
+                                      "with command_speed_limit: a tick's joint step too fast for one joint is "
+                                      "scaled down as a whole (uniform: the cutter keeps its direction, later) or "
+                                      "clipped joint by joint (per-joint: the others keep their speed)")
     joint_feedback_gain: float = spec(2.0, Number(0.0, 10.0), "outer loop on the measured joints: the servo setpoint "
                                       "is the command plus this times (command - measured); 0 = setpoint = command")
     settle_speed_rad_s: float = spec(0.02, positive("rad/s"), "settled: every joint slower than this ...")
@@ -153,6 +161,16 @@ def _charged(kind: str):
                 return method(self, *args, **kwargs)
         return charged
     return wrap
+
+
+def limited_step(dq: np.ndarray, max_step: float, scaling: str = "uniform") -> np.ndarray:
+    """A joint step with no joint moving more than max_step: the whole step scaled by max_step / its largest
+    component (uniform: the same direction in joint space), or each component clipped (per-joint)."""
+    dq = np.asarray(dq, float)
+    if scaling == "per-joint":
+        return np.clip(dq, -max_step, max_step)
+    peak = float(np.max(np.abs(dq))) if dq.size else 0.0
+    return dq * (max_step / peak) if peak > max_step else dq
 
 
 def approach_point(p0: np.ndarray, goal: np.ndarray, axis: np.ndarray, progress: float) -> np.ndarray:
@@ -266,8 +284,8 @@ class ArmController:
         cfg = self.config
         if not cfg.command_speed_limit:
             return q
-        step = cfg.max_joint_speed_rad_s / cfg.control_hz
-        return q_prev + np.clip(q - q_prev, -step, step)
+        return q_prev + limited_step(q - q_prev, cfg.max_joint_speed_rad_s / cfg.control_hz,
+                                     cfg.command_speed_scaling)
 
     def _command(self, q_target: np.ndarray, qdot_target: np.ndarray | None = None) -> None:
         """Write the servo setpoints for a joint target (and its velocity, fed forward)."""

@@ -155,13 +155,17 @@ def test_servo_cut_harvests_more_than_the_open_loop_cut_at_5_mps(tmp_path):
     sensor's beams see the stem in the mouth (the camera is blind for the last 8 cm). An xfail from session 12
     (command_speed_limit: 3 of 4 both) to session 17, when frames once the camera has stopped and no pre-cut settle
     before the servo made it 3 of 4 against the open-loop cut's 2 of 4; over seeds the sensed cut harvests 88.6 %
-    against 67.1 % at 5 m/s on the fresh seeds 700-709 (docs/harvest.md 'Sensed cut')."""
-    base = ["episode", "--config", str(CI), "--seed", "0", "--wind-speed", "5", "--detector", "oracle",
-            "--targets", "4", "--no-rrd"]
-    harvested = {}
-    for approach in ("open-loop", "servo"):
-        assert main(base + ["--approach", approach, "--out", str(tmp_path / approach)]) == 0
-        r = load(tmp_path / approach)
-        assert r["config"]["approach"] == approach
-        harvested[approach] = sum(t["cut"]["success"] for t in r["targets"])
+    against 67.1 % at 5 m/s on the fresh seeds 700-709 (docs/harvest.md 'Sensed cut').
+    Since session 22 (joint commands scaled as a whole, `command_speed_scaling`) the open-loop cut harvests seed 0's
+    4 of 4 as well, so the comparison runs over seeds 0-2 (open-loop 8 of 12 there, the servo 11 of 12)."""
+    harvested = {"open-loop": 0, "servo": 0}
+    for seed in (0, 1, 2):
+        base = ["episode", "--config", str(CI), "--seed", str(seed), "--wind-speed", "5", "--detector", "oracle",
+                "--targets", "4", "--no-rrd"]
+        for approach in harvested:
+            out = tmp_path / f"{approach}-{seed}"
+            assert main(base + ["--approach", approach, "--out", str(out)]) == 0
+            r = load(out)
+            assert r["config"]["approach"] == approach
+            harvested[approach] += sum(t["cut"]["success"] for t in r["targets"])
     assert harvested["servo"] > harvested["open-loop"]
