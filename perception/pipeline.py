@@ -5,7 +5,9 @@ things: per-frame keypoint pixels of S shoots (S, K, N, 2) (from :func:`percepti
 or a tracker), the N aligned z16 depth frames, the N camera poses and timestamps, and a
 :class:`CameraModel` read from the camera (intrinsics, depth scale, the depth imager's focal length
 and stereo baseline). :func:`fuse_window` returns world keypoints (S, K, 3) at the last frame.
-Nothing here imports the simulator; ground truth is never an input.
+Nothing here imports the simulator; ground truth is never an input. :class:`TargetLocalizer` follows one target
+through a window whose camera may move (a servoed approach): with ``ego_motion`` each frame's pixels are carried
+into the next by the two poses (:func:`camera_motion_px`, the target's depth) before detections are matched.
 
 Depth per keypoint and frame (``depth_sampling``):
 
@@ -40,8 +42,21 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from perception import d435
-from perception.checks import Check, Checked, Maybe, Number, OneOf, Seq, integer, non_negative, pair, positive, spec
-from perception.deproject import Intrinsics, deproject, project
+from perception.checks import (
+    Check,
+    Checked,
+    Flag,
+    Maybe,
+    Number,
+    OneOf,
+    Seq,
+    integer,
+    non_negative,
+    pair,
+    positive,
+    spec,
+)
+from perception.deproject import Intrinsics, deproject, project, reproject
 from perception.detector import NUM_KEYPOINTS, Detection, Detector
 from perception.errors import ConfigError
 from perception.fusion import (
@@ -179,6 +194,10 @@ class LocalizeConfig(Checked):
     gate_chi2: float = spec(CHI2_3DOF_P999, positive(), "kalman: Mahalanobis gate on the innovation")
     associate_gate_px: float = spec(40.0, positive("px"), "farthest pick-keypoint distance of a target from its "
                                                           "predicted pixel")
+    # since session 22: a servoed approach moves the image 10-22 px a frame, past the tracker's 20 px association
+    ego_motion: bool = spec(True, Flag(), "redetect: a keypoint's pixel in the previous frame is carried by the "
+                                          "camera's own move (the frames' poses, at the target's depth) before "
+                                          "detections are matched to it and LK searches from it")
     scaled_k: float = spec(3.0, positive(), "k of adaptive-scaled: T(z) = max(T, k * RMS(z))")
     rs_temporal: RsTemporalConfig = field(default_factory=RsTemporalConfig)  # alpha, delta, persistence
     depth_range_m: tuple[float, float] | None = spec(None, Maybe(DEPTH_RANGE),
@@ -633,8 +652,15 @@ class TargetLocalizer:
         else:
             return Localization.missed(k, n, "gate miss")
         kp0 = det.keypoints_px[None]
+        moved = None
+        if cfg.ego_motion:
+            T = np.asarray(T_world_camera, float)[t0:]  # (N - t0, 4, 4)
+            # every keypoint at the target's planar depth: a keypoint's own depth sample often meets the background
+            # behind a leaf tip, and the shoot's depth spread moves its pixels far less than the camera does
+            z = np.einsum("ni,ni->n", np.asarray(predicted_world, float) - T[:, :3, 3], T[:, :3, 2])  # (N - t0,)
+            moved = lambda t, uv: camera_motion_px(self.camera.intrinsics, T[t - 1], T[t], uv, z[t - 1])  # noqa: E731
         with self.stage("perception"):
-            later = frame_keypoints(rgb[t0:], kp0, cfg, lambda t: self.detect(rgb[t0 + t], contexts[t0 + t]))
+            later = frame_keypoints(rgb[t0:], kp0, cfg, lambda t: self.detect(rgb[t0 + t], contexts[t0 + t]), moved)
             tracks = pad_tracks(later, t0)
         with self.stage("fusion"):
             depth = np.asarray(depth_z16)
@@ -664,10 +690,23 @@ def pad_tracks(tracks: TrackResult, frames: int) -> TrackResult:
                        np.pad(tracks.consistent, widths, constant_values=False))
 
 
-def frame_keypoints(frames_rgb, keypoints0_px: np.ndarray, config: LocalizeConfig, detect_frame) -> TrackResult:
+def camera_motion_px(intrinsics: Intrinsics, T_from: np.ndarray, T_to: np.ndarray, uv_px: np.ndarray,
+                     depth_m: float) -> np.ndarray:
+    """Where pixels (..., 2) at planar depth ``depth_m`` in the frame at pose T_from move in the frame at T_to
+    (the camera's own motion; unchanged where the poses are equal, the depth is unknown or the point leaves)."""
+    uv = np.asarray(uv_px, float)
+    if np.array_equal(T_from, T_to) or not depth_m > 0:
+        return uv
+    out = reproject(intrinsics, T_from, T_to, uv, depth_m)
+    return np.where(np.isfinite(out), out, uv)
+
+
+def frame_keypoints(frames_rgb, keypoints0_px: np.ndarray, config: LocalizeConfig, detect_frame,
+                    predict_px: Callable[[int, np.ndarray], np.ndarray] | None = None) -> TrackResult:
     """Per-frame pixels (S, K, N, 2) of shoots detected at frame 0: refreshed by a detection in every frame
-    (``keypoints="redetect"``; ``detect_frame(t)`` gives frame t's detections) or LK-tracked (``"track"``)."""
+    (``keypoints="redetect"``; ``detect_frame(t)`` gives frame t's detections; ``predict_px`` carries frame t-1's
+    pixels into frame t, see :func:`perception.tracking.follow`) or LK-tracked (``"track"``)."""
     if config.keypoints == "track":
         return track(list(frames_rgb), keypoints0_px, config.tracker)
     dets = [[]] + [[d.keypoints_px for d in detect_frame(t)] for t in range(1, len(frames_rgb))]
-    return follow(list(frames_rgb), keypoints0_px, dets, config.tracker)[0]
+    return follow(list(frames_rgb), keypoints0_px, dets, config.tracker, predict_px)[0]

@@ -276,26 +276,37 @@ SOURCE_NONE, SOURCE_DETECTED, SOURCE_BRIDGED = 0, 1, 2  # where a followed keypo
 
 
 def lk_step(gray0: np.ndarray, gray1: np.ndarray, points_px: np.ndarray,
-            config: TrackerConfig = TrackerConfig()) -> tuple[np.ndarray, np.ndarray]:
-    """One pyramidal LK step of points (P, 2) from gray0 to gray1, checked by tracking back: (moved, ok)."""
+            config: TrackerConfig = TrackerConfig(), guess_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One pyramidal LK step of points (P, 2) from gray0 to gray1, checked by tracking back: (moved, ok).
+    ``guess_px`` (P, 2), where finite, is where the search in gray1 starts (else at the points themselves)."""
     lk = dict(winSize=(config.win_size_px, config.win_size_px), maxLevel=config.max_level,
               criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, config.lk_max_iter, config.lk_eps_px))
     p0 = np.asarray(points_px, float).astype(np.float32).reshape(-1, 1, 2)
-    p1, st1, _ = cv2.calcOpticalFlowPyrLK(gray0, gray1, p0, None, **lk)
-    back, st2, _ = cv2.calcOpticalFlowPyrLK(gray1, gray0, p1, None, **lk)
+    if guess_px is None:
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(gray0, gray1, p0, None, **lk)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray1, gray0, p1, None, **lk)
+    else:  # forward from the guess, back from the points themselves (the same prior, reversed)
+        g = np.asarray(guess_px, float).reshape(-1, 1, 2)
+        start = np.where(np.isfinite(g), g, p0).astype(np.float32)
+        initial = dict(flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(gray0, gray1, p0, start, **initial)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray1, gray0, p1, p0 + (p1 - start), **initial)
     fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=-1)
     ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb <= config.fb_max_px)
     return p1.reshape(-1, 2).astype(float), ok
 
 
 def follow(frames_rgb: Sequence[np.ndarray], keypoints0_px: np.ndarray, detections: Sequence[Any],
-           config: TrackerConfig = TrackerConfig()) -> tuple[TrackResult, np.ndarray]:
+           config: TrackerConfig = TrackerConfig(),
+           predict_px: Callable[[int, np.ndarray], np.ndarray] | None = None) -> tuple[TrackResult, np.ndarray]:
     """Keypoints of shoots (S, 8, 2) at frame 0 refreshed in every frame by that frame's detections.
 
     In frame t each shoot takes the detection nearest (mean keypoint distance, Hungarian, gated at
     ``associate_max_px``) to its pixels in frame t-1; a keypoint the matched detection lacks, or of
     a shoot no detection matched, is bridged by one LK step from frame t-1. A lost keypoint comes
     back as soon as a detection reports it again, so one bad frame never loses the rest of the window.
+    ``predict_px(t, uv)``, if given, maps pixels (..., 2) of frame t-1 to where they should be in frame t
+    (the camera's own motion): detections are matched to those pixels and LK starts its search there.
     Returns the tracks and the source (S, 8, N): SOURCE_DETECTED, SOURCE_BRIDGED or SOURCE_NONE.
     """
     grays = _grays(frames_rgb)
@@ -313,8 +324,9 @@ def follow(frames_rgb: Sequence[np.ndarray], keypoints0_px: np.ndarray, detectio
     ref = np.where(first[..., None], kp, np.nan)  # last known pixel of every keypoint
     for t in range(1, n):
         det = _detections_array(detections[t])
+        expected = ref if predict_px is None else predict_px(t, ref)  # (S, 8, 2)
         if len(det) and s:
-            cost = mean_keypoint_distance(ref, det)
+            cost = mean_keypoint_distance(expected, det)
             rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, UNMATCHED_COST))
             for r, c in zip(rows, cols):
                 if cost[r, c] <= config.associate_max_px:
@@ -323,7 +335,8 @@ def follow(frames_rgb: Sequence[np.ndarray], keypoints0_px: np.ndarray, detectio
                     source[r, found, t] = SOURCE_DETECTED
         gap = ~np.isfinite(uv[:, :, t]).all(axis=-1) & np.isfinite(uv[:, :, t - 1]).all(axis=-1)
         if gap.any():
-            moved, ok = lk_step(grays[t - 1], grays[t], uv[:, :, t - 1][gap], config)
+            guess = None if predict_px is None else predict_px(t, uv[:, :, t - 1][gap])
+            moved, ok = lk_step(grays[t - 1], grays[t], uv[:, :, t - 1][gap], config, guess)
             ok &= _inside(moved, grays[t].shape)
             idx = np.argwhere(gap)[ok]
             uv[idx[:, 0], idx[:, 1], t] = moved[ok]

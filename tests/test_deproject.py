@@ -7,7 +7,15 @@ import pytest
 
 rs = pytest.importorskip("pyrealsense2")
 
-from perception.deproject import GeometryError, Intrinsics, IntrinsicsError, camera_to_world, deproject, project  # noqa: E402
+from perception.deproject import (  # noqa: E402
+    GeometryError,
+    Intrinsics,
+    IntrinsicsError,
+    camera_to_world,
+    deproject,
+    project,
+    reproject,
+)
 
 COEFFS = {
     "none": (0.0, 0.0, 0.0, 0.0, 0.0),
@@ -95,6 +103,22 @@ def test_camera_to_world_applies_rotation_then_translation():
                                [[1.0, 3.0, 3.0], [1.0, 2.0, 5.0]])
     with pytest.raises(GeometryError, match="T_world_camera"):
         camera_to_world(np.eye(3), np.zeros(3))
+
+
+def test_reproject_by_hand():
+    intr = Intrinsics(640, 480, 400.0, 400.0, 320.0, 240.0)
+    uv = np.array([[420.0, 300.0], [320.0, 240.0]])
+    T0 = np.eye(4)
+    np.testing.assert_allclose(reproject(intr, T0, T0, uv, 0.5), uv)
+    forward = np.eye(4)
+    forward[2, 3] = 0.1  # 0.1 m along the view: a point at 0.5 m is then at 0.4 m, 1.25x farther from the centre
+    np.testing.assert_allclose(reproject(intr, T0, forward, uv, 0.5), [[320 + 100 * 1.25, 240 + 60 * 1.25], uv[1]])
+    side = np.eye(4)
+    side[0, 3] = 0.02  # 2 cm to the right: the image moves left by fx * 0.02 / 0.5 = 16 px
+    np.testing.assert_allclose(reproject(intr, T0, side, uv, 0.5), uv - [16.0, 0.0])
+    assert np.isnan(reproject(intr, T0, forward, uv, 0.05)).all()  # behind the camera after the move
+    with pytest.raises(GeometryError, match="T_world_to"):
+        reproject(intr, T0, np.eye(3), uv, 0.5)
 
 
 def test_from_json_reads_file_and_dict(tmp_path):

@@ -6,7 +6,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from perception.deproject import Intrinsics
+from perception.deproject import Intrinsics, deproject, project
+from perception.detector import Detection
 from perception.pipeline import (
     DEFAULT_STEM_KEYPOINTS,
     DEFAULT_STEM_PAIRS,
@@ -14,6 +15,7 @@ from perception.pipeline import (
     LocalizeConfig,
     LocalizeError,
     Status,
+    TargetLocalizer,
     deproject_to_axis,
     fuse_window,
     kalman_fuse,
@@ -23,6 +25,7 @@ from perception.pipeline import (
     sample_frames,
     stem_length_plausible,
 )
+from perception.tracking import TrackerConfig
 from sim.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PICK_INDEX
 
 INTR = Intrinsics(width=64, height=48, fx=600.0, fy=600.0, ppx=31.5, ppy=23.5, model="none", coeffs=(0.0,) * 5)
@@ -285,3 +288,42 @@ def test_a_target_missed_in_the_first_frames_is_reacquired_in_a_later_one(record
     blind = TargetLocalizer(_BlindFor(make_detector("oracle", seed=seed), set(range(n))), camera,
                             LocalizeConfig(frames=n), PICK_INDEX).localize(*args, pick0, gate_m=0.02)
     assert not blind.detected and blind.reason == "gate miss"
+
+
+class _PosedShoot:
+    """A detector that reports one shoot fixed in the world, projected into each frame's pose (context "T")."""
+
+    def __init__(self, intr, points_world: np.ndarray) -> None:
+        self.intr, self.points = intr, points_world
+
+    def detect(self, rgb, context):
+        T = context["T"]
+        uv = project(self.intr, (self.points - T[:3, 3]) @ T[:3, :3])  # (8, 2)
+        box = np.r_[uv.min(axis=0) - 5, uv.max(axis=0) + 5]
+        return [Detection(uv, np.ones(len(uv)), box, 0.9)]
+
+
+def test_the_cameras_own_motion_keeps_every_frames_detection_matched():
+    # a camera sliding sideways 15 mm a frame past a shoot 0.3 m away: the image moves 30 px a frame, beyond the
+    # tracker's 20 px association gate, on a blank image where LK finds nothing. Carried by the frames' poses, the
+    # last frame's pixels are matched to every frame's detection and the pick point is fused from all N frames
+    intr = Intrinsics(640, 480, 600.0, 600.0, 320.0, 240.0)
+    camera = CameraModel(intr)
+    n, z = 6, 0.3
+    uv0 = np.stack([np.full(8, 200.0), 420.0 - 20.0 * np.arange(8)[::-1]], axis=-1)  # a vertical shoot
+    points = deproject(intr, uv0, np.full(8, z))  # (8, 3): world = the first camera's frame
+    T = np.repeat(np.eye(4)[None], n, axis=0)
+    T[:, 0, 3] = 0.015 * np.arange(n)
+    rgb = [np.full((480, 640, 3), 128, np.uint8)] * n
+    depth = np.full((n, 480, 640), round(z / camera.depth_scale_m), np.uint16)
+    contexts = [{"index": i, "T": T[i]} for i in range(n)]
+    used = {}
+    for ego in (True, False):
+        cfg = LocalizeConfig(frames=n, stem_radius_m=0.0, ego_motion=ego)
+        loc = TargetLocalizer(_PosedShoot(intr, points), camera, cfg, PICK_INDEX).localize(
+            rgb, depth, T, np.arange(n) / camera.fps, contexts, points[PICK_INDEX], 0.02)
+        used[ego] = int(loc.frames_used[PICK_INDEX])
+        if ego:
+            np.testing.assert_allclose(loc.keypoints_world[PICK_INDEX], points[PICK_INDEX], atol=1e-3)
+    assert 600.0 * 0.015 / z > TrackerConfig().associate_max_px
+    assert used[True] == n and used[False] < n

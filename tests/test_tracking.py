@@ -5,11 +5,14 @@ import numpy as np
 import pytest
 
 from perception.tracking import (
+    SOURCE_DETECTED,
     TrackerConfig,
     TrackerError,
     associate_detections,
     consistency_mask,
     flow_from_matches,
+    follow,
+    lk_step,
     load_loftr,
     track,
     track_loftr,
@@ -210,3 +213,30 @@ def test_bad_frames_raise():
         track([np.zeros((H, W, 3), np.float32)], GRID)
     with pytest.raises(TrackerError, match="frames_rgb"):
         track([textured(), textured()[:-1]], GRID)
+
+
+def test_follow_carries_pixels_by_the_camera_motion():
+    # the image moves 8 px right and 24 px down a frame (26 px: beyond the 20 px association gate), as on a
+    # servoed approach; the detections move with it. Matched against frame t-1's pixels they all fall outside the
+    # gate; carried by the known motion first, every one is matched
+    img = textured(4)
+    motion = np.array([8.0, 24.0])
+    kp0 = np.array([[40.0, 20.0]]) + np.arange(8)[:, None] * np.array([2.0, 3.0])  # (8, 2): one shoot
+    frames = [shifted(img, *(t * motion)) for t in range(4)]
+    dets = [[kp0 + t * motion] for t in range(4)]
+    assert np.linalg.norm(motion) > TrackerConfig().associate_max_px
+    plain, src_plain = follow(frames, kp0[None], dets)
+    carried, src = follow(frames, kp0[None], dets, predict_px=lambda t, uv: uv + motion)
+    assert (src[0, :, 1:] == SOURCE_DETECTED).all()
+    np.testing.assert_allclose(carried.uv_px[0], kp0[:, None] + np.arange(4)[None, :, None] * motion, atol=1e-9)
+    assert not (src_plain[0, :, 1] == SOURCE_DETECTED).any()  # frame 1: no match, LK bridges (or loses) them
+
+
+def test_lk_step_starts_from_a_guess():
+    # 30 px in one step is more than the pyramid finds on its own on this texture; from a guess 1 px off it is exact
+    img = textured(5)
+    pts = GRID[4:8]
+    moved, ok = lk_step(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.cvtColor(shifted(img, 30.0, 0.0), cv2.COLOR_RGB2GRAY),
+                        pts, TrackerConfig(), guess_px=pts + [29.0, 0.5])
+    assert ok.all()
+    np.testing.assert_allclose(moved, pts + [30.0, 0.0], atol=0.1)
