@@ -495,17 +495,17 @@ class Episode:
     def _servo_goal(self, loc: Localization, frames: list[Frame], pick: np.ndarray) -> Callable[[float | None],
                                                                                               np.ndarray]:
         """The goal the servoed approach asks every control tick with the time left on its path: while the pick
-        point is beyond the camera's minimum depth range and projects servo_frame_margin_px inside the image, a new
-        frame per tick re-fuses the last N frames (the same pipeline, the target re-acquired in a tight gate); the
-        goal is the pick point predicted at the cut, from the last fused state and the window's mean, over the time
-        from the last frame to the cut."""
+        point is beyond the camera's minimum depth range and servo_min_depth_m, and projects servo_frame_margin_px
+        inside the image, a new frame per tick re-fuses the last N frames (the same pipeline, the target
+        re-acquired in a tight gate); the goal is the pick point predicted at the cut, from the last fused state and
+        the window's mean, over the time from the last frame to the cut."""
         cfg = self.config
         lc = cfg.localization
         state = {"p": pick.copy(), "mean": np.asarray(loc.mean_world[PICK_INDEX], float), "t": frames[-1].t}
         if not np.isfinite(state["mean"]).all():
             state["mean"] = pick.copy()
         window = list(frames[-lc.frames:])
-        min_z = cfg.scene.camera.min_z_m + 0.01
+        min_z = max(cfg.scene.camera.min_z_m + 0.01, cfg.servo_min_depth_m)
         # the observed stem: a re-fusion keeps its height along it, where the stem is known and lies mostly across
         # the view (along the view it would carry the fused depth error)
         stem = loc.keypoints_world[LEAF3_NODE] - pick

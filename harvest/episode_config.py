@@ -139,6 +139,12 @@ class EpisodeConfig(Checked):
     servo_frame_margin_px: float = spec(16.0, Number(-1.0, 200.0, unit="px"),
                                         "servo: re-fuse from a new frame only while the goal projects at least this "
                                         "far inside the image (-1: to min_z whatever the pixel)")
+    # Session 22: nearer than 0.25 m ECS-Tea's keypoints are 14-68 px off (its training views are 0.25-0.65 m) and
+    # its re-fusions cost 4 targets on 20 seeds; the oracle's cost none. The pre-cut pose sees the pick point at
+    # about 0.21 m, so by default the servo's goal is the observation's prediction (docs/harvest.md, session 22)
+    servo_min_depth_m: float = spec(0.25, Number(0.0, 2.0, unit="m"),
+                                    "servo: re-fuse from a new frame only while the goal is at least this far "
+                                    "along the camera's axis (and beyond the camera's min_z + 1 cm; 0: min_z only)")
     servo_window_m: float = spec(0.004, non_negative("m"), "servo: cut once the predicted pick point is this close ...")
     servo_hold_max_s: float = spec(0.2, non_negative("s"), "... or this long after the approach path ends")
     cut_retries: int = spec(1, integer(0, 5), "servo with the cut sensor: when the wait runs out with no stem in the "

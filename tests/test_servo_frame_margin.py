@@ -1,9 +1,14 @@
-"""Session 20: the servo re-fuses only while its goal projects servo_frame_margin_px inside the image."""
+"""Session 20: the servo re-fuses only while its goal projects servo_frame_margin_px inside the image; session 22:
+and only while it is at least servo_min_depth_m along the camera's axis."""
 
 import numpy as np
+import pytest
 
+from harvest.episode import Episode, EpisodeConfig
 from perception.deproject import deproject
 from sim.camera import CameraConfig, CameraIntrinsics, in_image
+from sim.keypoints import PICK_INDEX
+from sim.scene import SceneConfig
 
 
 def _point_at(intr: CameraIntrinsics, T: np.ndarray, u: float, v: float, z: float) -> np.ndarray:
@@ -28,3 +33,34 @@ def test_in_image_by_pixel_and_margin():
     assert not in_image(intr, T, below, 0.0)
     behind = T[:3, 3] - 0.3 * T[:3, 2]
     assert not in_image(intr, T, behind, 0.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("min_depth_m, captures", [(0.0, True), (0.25, False)])
+def test_servo_frames_only_beyond_the_min_depth(min_depth_m, captures):
+    # at the pre-cut pose the pick point is about 0.21 m along the camera's axis: the servo's goal captures and
+    # re-fuses a new frame there only while servo_min_depth_m is nearer than that
+    cfg = EpisodeConfig(scene=SceneConfig.from_toml("assets/scenes/ci.toml").with_seed(0), detector="oracle",
+                        servo_min_depth_m=min_depth_m)
+    ep = Episode(cfg)
+    try:
+        for kp in ep.scene.keypoints_world():
+            pick = kp[PICK_INDEX]
+            plan = ep._plan(pick, None)
+            if plan is None:
+                continue
+            frames = ep.observe(plan["q_pre"])
+            T = frames[-1].T_world_camera
+            depth = float((pick - T[:3, 3]) @ T[:3, 2])
+            if not (0.19 < depth < 0.25 and in_image(ep.scene.intrinsics, T, pick, cfg.servo_frame_margin_px)):
+                continue
+            loc = ep._localize(frames, pick, ep.reacquire_gate_m())
+            goal = ep._servo_goal(loc, frames, loc.keypoints_world[PICK_INDEX])
+            before = ep.frame_index
+            goal(None)
+            goal(0.1)
+            assert (ep.frame_index > before) == captures, depth
+            return
+        raise AssertionError("no shoot of the CI scene is in view from its pre-cut pose")
+    finally:
+        ep.scene.close()
