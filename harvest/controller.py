@@ -60,7 +60,7 @@ class ControllerConfig(Checked):
                                                    "command moves at most max_joint_speed_rad_s / control_hz from "
                                                    "the last (the IK's own steps may jump further)")
     # uniform since session 22: clipping each joint on its own bends the cutter's path where one joint saturates
-    # (near a stretched elbow: 43 mm off the asked path; docs/harvest.md "One joint at its speed")
+    # (near a stretched elbow: 43 mm off the asked path; docs/harvest.md "Joint steps scaled as a whole")
     command_speed_scaling: str = spec("uniform", OneOf(COMMAND_SCALINGS),
                                       "with command_speed_limit: a tick's joint step too fast for one joint is "
                                       "scaled down as a whole (uniform: the cutter keeps its direction, later) or "

@@ -124,8 +124,9 @@ class EpisodeConfig(Checked):
     # servo by default: with the cut sensor it harvests as open-loop at 3 m/s and more at 5 m/s (oracle, seeds 700-709:
     # 95.7 % both; 88.6 % against 67.1 %) and more with ECS-Tea at 3 m/s (seeds 600-619: 74.3 % against 71.4 %)
     approach: str = spec("servo", OneOf(APPROACHES),
-                         "servo: camera in the loop through the approach, sway-predicted goal, the cut sensor's "
-                         "beams close the blades; or open-loop: approach the point fused at the observation, cut")
+                         "servo: sway-predicted goal (re-fused from new frames beyond servo_min_depth_m), the cut "
+                         "sensor's beams close the blades; or open-loop: approach the point fused at the "
+                         "observation, cut")
     servo_revert_s: float = spec(0.05, non_negative("s"), "servo: time constant of the mean-reverting sway prediction "
                                                           "over the time left to the cut (0 = the window mean)")
     # Session 17: over 0.5 s at 3 m/s the true pick point moves a median 0.5 mm (p90 1.8) along its own stem and 1.6-2
