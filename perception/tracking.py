@@ -285,12 +285,12 @@ def lk_step(gray0: np.ndarray, gray1: np.ndarray, points_px: np.ndarray,
     if guess_px is None:
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(gray0, gray1, p0, None, **lk)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(gray1, gray0, p1, None, **lk)
-    else:  # forward from the guess, back from the points themselves (the same prior, reversed)
+    else:  # forward from the guess, back from the points themselves (OpenCV writes each result into its start array)
         g = np.asarray(guess_px, float).reshape(-1, 1, 2)
         start = np.where(np.isfinite(g), g, p0).astype(np.float32)
         initial = dict(flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(gray0, gray1, p0, start, **initial)
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray1, gray0, p1, p0 + (p1 - start), **initial)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray1, gray0, p1, p0.copy(), **initial)
     fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=-1)
     ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb <= config.fb_max_px)
     return p1.reshape(-1, 2).astype(float), ok
