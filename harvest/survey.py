@@ -98,13 +98,11 @@ def gate_offset_m(survey_pick_m: np.ndarray, fused_pick_m: np.ndarray, view_axis
     survey camera's ray through its pick point (along which the survey's depth error lies); else across
     `view_axis` (a unit vector: the observation camera's axis)."""
     p, q = np.asarray(survey_pick_m, float), np.asarray(fused_pick_m, float)
-    if survey_origin_m is not None:
-        return ray_distance_m(p[None], survey_origin_m, q[None])
-    if view_axis is None:
-        raise ValueError("gate_offset_m needs view_axis or survey_origin_m")
-    u = np.asarray(view_axis, float)
-    shift = q - p
-    return float(np.linalg.norm(shift - np.dot(shift, u) * u))
+    if survey_origin_m is None:
+        if view_axis is None:
+            raise ValueError("gate_offset_m needs view_axis or survey_origin_m")
+        survey_origin_m = p - np.asarray(view_axis, float)  # the line through the survey's point along the axis
+    return ray_distance_m(p[None], survey_origin_m, q[None])
 
 
 def merge_candidates(found: list[tuple[Detection, np.ndarray]] | list[tuple[Detection, np.ndarray, np.ndarray]],
