@@ -637,7 +637,7 @@ class Episode:
                            frames_used=[int(x) for x in loc.frames_used], sigma_m=[float(x) for x in loc.sigma_m],
                            reported=loc.status != Status.NOT_REPORTED,
                            tree=int(sc.shoot_tree[gi]) if gi is not None else None, station=self.station,
-                           survey_score=cand.score, observe_scores=self._observe_scores(loc, frames),
+                           survey_score=cand.score, survey_views=cand.views, observe_scores=self._observe_scores(loc, frames),
                            transfer_backoff_m=self._transfer_backoff)
         self.recorder.localization(loc, gt, frames)
         pick = loc.keypoints_world[PICK_INDEX]

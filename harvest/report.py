@@ -73,7 +73,8 @@ def target_entry(t) -> dict:
         "note": t.note,
         "tree": t.tree,
         "station": int(t.station),
-        "scores": {"survey": _num(t.survey_score, 4), "observe": [_num(x, 4) for x in t.observe_scores]},
+        "scores": {"survey": _num(t.survey_score, 4), "survey_views": int(t.survey_views),
+                   "observe": [_num(x, 4) for x in t.observe_scores]},
     }
 
 

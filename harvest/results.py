@@ -44,6 +44,7 @@ class TargetResult:
     tree: int | None = None  # the tree the true shoot grows on (scene.shoot_tree; None when no true shoot matched)
     station: int = 0  # the row station (= tree index) the arm's base stood at for this attempt
     survey_score: float = float("nan")  # the detector's score of the survey candidate
+    survey_views: int = 0  # survey detections merged into the candidate (one a view); 0: not a survey candidate
     observe_scores: list[float] = field(default_factory=list)  # per observed frame: the score of the detection on
     # the target's tracked pick point (NaN: none there)
 

@@ -137,8 +137,10 @@ def test_default_detector_episode_runs_on_the_shipped_weights(tmp_path):
     cfg = r["config"]
     for t in r["targets"]:
         assert t["shoot_id"] is None or np.isfinite(np.array(t["keypoints_gt_world_m"], float)).all()
-        if t["note"] == "missed in the survey":
+        if t["note"] == "missed in the survey":  # no survey view detected it
+            assert t["scores"]["survey_views"] == 0
             continue
+        assert t["scores"]["survey_views"] >= 1  # the survey detections merged into the candidate
         # the candidate's survey score passed the threshold; one observation score per frame, a detector score
         assert t["scores"]["survey"] >= cfg["min_score"]
         obs = t["scores"]["observe"]
