@@ -522,7 +522,7 @@ class Episode:
             return margin < 0 or in_image(self.scene.intrinsics, T, p, margin)
 
         def goal(remaining_s: float | None) -> np.ndarray:
-            T = window[-1].T_world_camera
+            T = self.scene.camera_pose()  # where a frame captured now would be taken from
             if float((state["p"] - T[:3, 3]) @ T[:3, 2]) > min_z and in_view(state["p"], T):
                 window.append(self.capture())
                 del window[0]

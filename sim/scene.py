@@ -520,6 +520,10 @@ class Scene:
             depth, seg = np.flipud(depth).copy(), np.flipud(seg).copy()
         return depth, seg
 
+    def camera_pose(self, camera: str = "wrist") -> np.ndarray:
+        """The wrist (or free) camera's pose now, T_world_camera (4, 4): the pose a capture now would carry."""
+        return camera_pose(self.data, self._camera_id(camera))
+
     def capture(self, ground_truth: bool = True, camera: str = "wrist", shadows: bool | None = None) -> Frame:
         """Render the wrist (or free) camera and emulate the D435i: RGB, aligned z16 depth, and the ground truth of
         this instant (computed when first read). `shadows` overrides lighting.shadows for the RGB pass."""
@@ -538,7 +542,7 @@ class Scene:
             with np.errstate(invalid="ignore", divide="ignore"):
                 thin_px = np.where(np.isfinite(r), 2 * r * cam.depth_focal_px / depth_m, np.inf)
             z16 = self.noise.apply(depth_m, thin_px)
-        T = camera_pose(self.data, self._camera_id(camera))
+        T = self.camera_pose(camera)
         source = None
         if ground_truth:
             kw, removed = self.keypoints_world().copy(), self.removed.copy()

@@ -1,5 +1,6 @@
 """Session 20: the servo re-fuses only while its goal projects servo_frame_margin_px inside the image; session 22:
-and only while it is at least servo_min_depth_m along the camera's axis."""
+and only while it is at least servo_min_depth_m along the camera's axis; session 23: both judged from the camera's
+pose now (where the new frame would be taken), not from the last frame's."""
 
 import numpy as np
 import pytest
@@ -36,25 +37,33 @@ def test_in_image_by_pixel_and_margin():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("standoff", [False, True])
 @pytest.mark.parametrize("min_depth_m, captures", [(0.0, True), (0.25, False)])
-def test_servo_frames_only_beyond_the_min_depth(min_depth_m, captures):
+def test_servo_frames_only_beyond_the_min_depth(min_depth_m, captures, standoff):
     # at the pre-cut pose the pick point is about 0.21 m along the camera's axis: the servo's goal captures and
-    # re-fuses a new frame there only while servo_min_depth_m is nearer than that
+    # re-fuses a new frame there only while servo_min_depth_m is nearer than that. Observed from the standoff pose
+    # (0.35 m) and then moved to the pre-cut pose, the servo's first frame would be taken at the pre-cut pose, so
+    # the rule reads the camera's pose now, not the last observed frame's (session 23)
     cfg = EpisodeConfig(scene=SceneConfig.from_toml("assets/scenes/ci.toml").with_seed(0), detector="oracle",
                         servo_min_depth_m=min_depth_m)
     ep = Episode(cfg)
     try:
         for kp in ep.scene.keypoints_world():
             pick = kp[PICK_INDEX]
-            plan = ep._plan(pick, None)
+            plan = ep._plan(pick, None, standoff=standoff)
             if plan is None:
                 continue
-            frames = ep.observe(plan["q_pre"])
-            T = frames[-1].T_world_camera
+            frames = ep.observe(plan["q_obs" if standoff else "q_pre"])
+            T_obs = frames[-1].T_world_camera
+            if standoff and not float((pick - T_obs[:3, 3]) @ T_obs[:3, 2]) > 0.3:
+                continue
+            loc = ep._localize(frames, pick, ep.reacquire_gate_m())
+            if standoff:
+                ep.controller.move_joints(plan["q_pre"])
+            T = ep.scene.camera_pose()
             depth = float((pick - T[:3, 3]) @ T[:3, 2])
             if not (0.19 < depth < 0.25 and in_image(ep.scene.intrinsics, T, pick, cfg.servo_frame_margin_px)):
                 continue
-            loc = ep._localize(frames, pick, ep.reacquire_gate_m())
             goal = ep._servo_goal(loc, frames, loc.keypoints_world[PICK_INDEX])
             before = ep.frame_index
             goal(None)
