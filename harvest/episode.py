@@ -496,9 +496,9 @@ class Episode:
                                                                                               np.ndarray]:
         """The goal the servoed approach asks every control tick with the time left on its path: while the pick
         point is beyond the camera's minimum depth range and servo_min_depth_m, and projects servo_frame_margin_px
-        inside the image, a new frame per tick re-fuses the last N frames (the same pipeline, the target
-        re-acquired in a tight gate); the goal is the pick point predicted at the cut, from the last fused state and
-        the window's mean, over the time from the last frame to the cut."""
+        inside the image (both from where the camera is at that tick), a new frame per tick re-fuses the last N
+        frames (the same pipeline, the target re-acquired in a tight gate); the goal is the pick point predicted at
+        the cut, from the last fused state and the window's mean, over the time from the last frame to the cut."""
         cfg = self.config
         lc = cfg.localization
         state = {"p": pick.copy(), "mean": np.asarray(loc.mean_world[PICK_INDEX], float), "t": frames[-1].t}
