@@ -335,7 +335,7 @@ def follow(frames_rgb: Sequence[np.ndarray], keypoints0_px: np.ndarray, detectio
                     source[r, found, t] = SOURCE_DETECTED
         gap = ~np.isfinite(uv[:, :, t]).all(axis=-1) & np.isfinite(uv[:, :, t - 1]).all(axis=-1)
         if gap.any():
-            guess = None if predict_px is None else predict_px(t, uv[:, :, t - 1][gap])
+            guess = None if predict_px is None else expected[gap]  # frame t-1's pixels are ref's there
             moved, ok = lk_step(grays[t - 1], grays[t], uv[:, :, t - 1][gap], config, guess)
             ok &= _inside(moved, grays[t].shape)
             idx = np.argwhere(gap)[ok]
