@@ -464,7 +464,9 @@ class Episode:
         pre = self.ik.solve(pick - cfg.precut_offset_m * axis, axis, q0=q0, up=up, rng=rng)
         if not pre.converged:
             return None
-        cut = self.ik.solve(pick, axis, q0=pre.q, up=up, rng=rng)
+        # the approach is a continuous move from the pre-cut pose: a cut pose only another IK branch reaches
+        # (a restart's answer) is one the approach cannot get to (session 24: it ends at the elbow's singularity)
+        cut = self.ik.solve(pick, axis, q0=pre.q, up=up, rng=rng, restarts=False)
         if not cut.converged:
             return None
         plan.update(q_pre=pre.q, q_cut=cut.q)

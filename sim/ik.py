@@ -327,10 +327,11 @@ class ArmIK:
 
     def solve(self, p_goal: np.ndarray, axis_goal: np.ndarray, q0: np.ndarray | None = None,
               site: str | None = None, up: np.ndarray | None = None,
-              rng: np.random.Generator | None = None) -> IKResult:
+              rng: np.random.Generator | None = None, restarts: bool = True) -> IKResult:
         """Put `site` at p_goal (world, m) with its pointing axis along axis_goal and, if given, its up axis
         towards `up`; an unreachable goal comes back with converged=False (never raised). Restarts draw
-        from `rng` (default: the solver's own stream, `self.rng`)."""
+        from `rng` (default: the solver's own stream, `self.rng`); without `restarts` only the iterations from q0
+        count, so a converged answer lies on q0's branch (where the controller's continuous moves from q0 go)."""
         site = site or self.desc.cutter_site
         cfg = self.config
         rng = self.rng if rng is None else rng
@@ -344,7 +345,7 @@ class ArmIK:
         tasks, up = self._set_goal(site, p_goal, axis_goal, up)
         self.configuration.update(start)
         best = (math.inf, start.copy(), math.inf, math.inf)
-        restarts = 0
+        allow_restarts, restarts = restarts, 0
         for it in range(1, cfg.max_iters + 1):
             try:
                 v = mink.solve_ik(self.configuration, tasks, cfg.dt_s, "daqp", damping=1e-6, limits=self.limits)
@@ -359,7 +360,9 @@ class ArmIK:
                 if pe < cfg.position_tol_m and ae < cfg.axis_tol_rad and ue < cfg.up_tol_rad:
                     return IKResult(self.nearest_equivalent(self.configuration.q, start), True, pe, ae, it,
                                     restarts)
-            if v is None or it % cfg.restart_every == 0:
+            if v is None and not allow_restarts:
+                break
+            if allow_restarts and (v is None or it % cfg.restart_every == 0):
                 if it == cfg.max_iters:
                     break
                 restarts += 1
