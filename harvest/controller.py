@@ -97,7 +97,10 @@ class CutSensor:
     * Steering (while waiting for the trigger): the nearest surface any beam meets between steer_m[0] and
       steer_m[1] from the tips says where the stem is (across: that beam's offset; along: its range); the
       goal moves `steer_gain` of the way there per control tick, at most `steer_max_m` from where it was aimed.
-    * Neither counts an object that adjacent beams see across more than `stem_width_m` (a leaf face-on)."""
+    * Neither counts an object that adjacent beams see across more than `stem_width_m` (a leaf face-on).
+    * The trigger is read from the wait on, and on the approach path already once the cutter is within `armed_m`
+      of the goal (a stem that meets the mouth before the path ends is cut there, not pushed); with
+      `armed_past_middle` only in the window's inner half there (the stem's axis past the tips)."""
 
     tip_range_m: tuple[float, ...]
     across_m: tuple[float, ...]
@@ -110,6 +113,8 @@ class CutSensor:
     steer_gain: float = 0.0  # 0: no steering
     steer_max_m: float = 0.0
     stem_width_m: float = math.inf  # wider objects (adjacent beams meeting one surface) are not stems
+    armed_m: float = 0.0  # the beams are read on the path too once the cutter is this near the goal (0: from the wait)
+    armed_past_middle: bool = False  # ... and trigger there only in the window's inner half
 
     def _relative(self, ranges_m: np.ndarray) -> np.ndarray:
         """Each reading's distance from the blade tips along its beam, NaN where the beam met nothing or met an
@@ -133,12 +138,14 @@ class CutSensor:
                 run = [i] if i >= 0 and near[i] else []
         return rel
 
-    def stem_in_mouth(self, ranges_m: np.ndarray) -> bool:
-        """True when an inner beam's reading (-1: it met nothing) lies inside the blade window."""
+    def stem_in_mouth(self, ranges_m: np.ndarray, past_middle: bool = False) -> bool:
+        """True when an inner beam's reading (-1: it met nothing) lies inside the blade window (with `past_middle`:
+        in its inner half, the stem's axis past the tips - for a cutter still moving in on its path)."""
         rel = self._relative(ranges_m)
         inner = np.abs(np.asarray(self.across_m, float)) <= self.trigger_m
+        hi = 0.5 * (self.window_m[0] + self.window_m[1]) if past_middle else self.window_m[1]
         with np.errstate(invalid="ignore"):
-            return bool(np.any(inner & (rel >= self.window_m[0]) & (rel <= self.window_m[1])))
+            return bool(np.any(inner & (rel >= self.window_m[0]) & (rel <= hi)))
 
     def steer(self, ranges_m: np.ndarray) -> tuple[float, float] | None:
         """(across, along) in m from the blade tips' centre to where the goal should move to put the stem seen
@@ -410,9 +417,12 @@ class ArmController:
         n = max(1, int(math.ceil(max(cfg.min_move_s, 1.875 * float(np.linalg.norm(target - p0)) / speed)
                                  * cfg.control_hz)))
         n_hold = int(round((hold_max_s if sensor is None else sensor.wait_s) * cfg.control_hz))
-        seen = (lambda: sensor.stem_in_mouth(sc.beam_ranges_m())) if sensor is not None and sensor.tip_range_m else None
+        beams = sensor is not None and bool(sensor.tip_range_m)
+        seen = (lambda: sensor.stem_in_mouth(sc.beam_ranges_m())) if beams else None
+        seen_moving = (lambda: sensor.stem_in_mouth(sc.beam_ranges_m(), past_middle=sensor.armed_past_middle)) if (
+            beams) else None
         q = self.q_cmd.copy()
-        stopped = False
+        stopped = armed = False
         shift = np.zeros(3)  # the sensor's steering of the goal (world frame)
         for k in range(1, n + n_hold + 1):
             if k > 1:
@@ -424,9 +434,12 @@ class ArmController:
                 q = self._limited(q_prev, self.ik.iterate(q, approach_point(p0, target + shift, axis,
                                                                             min_jerk(min(k, n) / n)), axis,
                                                           self.ik.cutter_site, cfg.ik_iters_per_tick, up=up))
-            if seen and k == n + 1:
-                sc.enable_beams(True)  # from the wait on: the readings after a step are those of its start
-            stopped = self.tick(q, (q - q_prev) * cfg.control_hz, until=seen if k > n else None)
+            if seen and not armed and (k > n or float(np.linalg.norm(self.cutter_pos() - target - shift))
+                                       <= sensor.armed_m):
+                armed = True
+                sc.enable_beams(True)  # from the wait on (or nearer than armed_m): a step reads its start's rays
+            until = (seen if k > n else seen_moving) if armed else None
+            stopped = self.tick(q, (q - q_prev) * cfg.control_hz, until=until)
             if stopped:
                 break
             to = sensor.steer(sc.beam_ranges_m()) if seen and k > n and sensor.steer_gain > 0 else None

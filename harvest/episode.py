@@ -206,7 +206,8 @@ class Episode:
         self.cut_sensor = CutSensor(sc.arm_desc.beam_tip_range_m, sc.arm_desc.beam_across_m, cfg.cut_sensor_window_m,
                                     cfg.cut_sensor_trigger_m, cfg.cut_sensor_latency_s, cfg.blade_close_s,
                                     cfg.cut_sensor_wait_s, cfg.cut_sensor_steer_m, cfg.cut_sensor_steer_gain,
-                                    cfg.cut_sensor_steer_max_m, cfg.cut_sensor_stem_width_m) if (
+                                    cfg.cut_sensor_steer_max_m, cfg.cut_sensor_stem_width_m,
+                                    cfg.cut_sensor_armed_m, cfg.cut_sensor_armed_past_middle) if (
             cfg.cut_sensor and cfg.approach == "servo" and sc.arm_desc.beam_sites) else None
         self.controller.reset_command()
         self.intr = Intrinsics.from_json(sc.intrinsics.to_json(cfg.scene.camera))

@@ -180,6 +180,11 @@ class EpisodeConfig(Checked):
                                                                       "response and the controller's)")
     blade_close_s: float = spec(0.025, non_negative("s", 1.0), "cut sensor: from the close command to closed blades, "
                                                                "where the cut is scored")
+    cut_sensor_armed_m: float = spec(0.02, non_negative("m", 0.5), "cut sensor: the beams may trigger the cut on the "
+                                                                   "approach path already once the cutter is this "
+                                                                   "near its goal (0: only in the wait after it)")
+    cut_sensor_armed_past_middle: bool = spec(True, Flag(), "cut sensor: on the path, trigger only in the "
+                                                              "window's inner half (the stem's axis past the tips)")
     cut_sensor_wait_s: float = spec(0.4, non_negative("s", 5.0), "cut sensor: longest wait for the beams after the "
                                                                  "approach path; then the blades close anyway")
     reacquire_gate_m: float = spec(0.025, positive("m"), "re-acquisition gate around the survey's pick point in "

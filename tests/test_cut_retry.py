@@ -25,7 +25,7 @@ def _first_target(monkeypatch: pytest.MonkeyPatch, retries: int):
         return track(self, *args, **kwargs)
 
     monkeypatch.setattr(ArmController, "move_tracking", counted)
-    monkeypatch.setattr(CutSensor, "stem_in_mouth", lambda self, r: waits["n"] > 1 and seen(self, r))
+    monkeypatch.setattr(CutSensor, "stem_in_mouth", lambda self, r, **kw: waits["n"] > 1 and seen(self, r, **kw))
     cfg = EpisodeConfig(scene=SceneConfig.from_toml(CI).with_seed(0), detector="oracle", targets=1,
                         cut_retries=retries)
     result = run_episode(cfg)

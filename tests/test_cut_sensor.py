@@ -102,6 +102,18 @@ def test_a_stem_in_and_out_of_the_mouth(dx, dz, in_mouth):
     assert _sensor(arm).stem_in_mouth(r) is in_mouth
 
 
+@pytest.mark.parametrize("dz, past", [
+    (0.001, False),    # the axis 1 mm beyond the tips: the near surface 0.5 mm inside, outside the window's inner half
+    (-0.001, True),    # the axis 1 mm inside: the surface 2.5 mm inside, past the window's middle (1.5 mm inside)
+    (-0.0025, True),   # the surface 4 mm inside: still in the window (4.5 mm)
+])
+def test_past_the_middle_is_the_window_s_inner_half(dz, past):
+    arm, read = _arm_with_stem()
+    r = read(0.0, dz)
+    assert _sensor(arm).stem_in_mouth(r)  # the whole window: in the mouth either way
+    assert _sensor(arm).stem_in_mouth(r, past_middle=True) is past
+
+
 def test_nothing_in_front_reads_minus_one_and_is_no_stem():
     arm, read = _arm_with_stem()
     r = read(0.5, 0.0)  # the stem half a metre to the side
@@ -205,7 +217,7 @@ def test_a_removed_shoot_no_longer_meets_a_ray():
 @pytest.mark.parametrize("field, value", [
     ("cut_sensor_latency_s", -0.001), ("blade_close_s", -0.01), ("cut_sensor_wait_s", float("nan")),
     ("cut_sensor_window_m", (0.002, -0.002)), ("cut_sensor", 1), ("cut_sensor_steer_gain", 1.5),
-    ("cut_sensor_trigger_m", 0.0), ("cut_sensor_steer_max_m", -0.01),
+    ("cut_sensor_trigger_m", 0.0), ("cut_sensor_steer_max_m", -0.01), ("cut_sensor_armed_m", -0.01),
 ])
 def test_bad_cut_sensor_settings_are_named(field, value):
     from harvest.episode import EpisodeConfig
@@ -233,3 +245,42 @@ def test_a_leaf_face_on_in_the_mouth_is_not_a_stem():
     assert np.count_nonzero(r >= 0) == 3 and not _sensor(arm).stem_in_mouth(edge)
     assert _sensor(arm).steer(edge) == pytest.approx((0.009, -0.0003 + 0.0015), abs=1e-6)
     assert _sensor(arm).stem_in_mouth(r)
+
+
+@pytest.mark.slow
+def test_armed_beams_cut_a_stem_met_on_the_approach_path_not_only_in_the_wait():
+    """Session 24: the servo's goal 12 mm beyond a still stem (CI scene, calm air), so the stem meets the blade
+    window before the approach path ends. With the beams read from the wait only (cut_sensor_armed_m = 0) the
+    cutter runs on past the stem and the steering brings it back, the cut coming after the path's duration;
+    armed within 2 cm of the goal, the beams close the blades on the path, at the window (the stem's axis within
+    a few mm of the blade tips)."""
+    from harvest.episode import Episode, EpisodeConfig
+    from perception.keypoints import LEAF3_NODE, PICK_INDEX
+    from sim.scene import SceneConfig
+
+    sc = SceneConfig.from_toml("assets/scenes/ci.toml").with_seed(0)
+    sc = dataclasses.replace(sc, wind=dataclasses.replace(sc.wind, mean_speed_mps=0.0))
+    out = {}
+    for armed in (0.0, 0.02):
+        ep = Episode(EpisodeConfig(scene=sc, detector="oracle", cut_sensor_armed_m=armed))
+        try:
+            kps = ep.scene.keypoints_world()
+            plans = [ep._plan(kp[PICK_INDEX], kp[LEAF3_NODE] - kp[PICK_INDEX]) for kp in kps]
+            i = next(j for j, p in enumerate(plans) if p is not None)  # the first reachable shoot
+            pick, plan = kps[i][PICK_INDEX], plans[i]
+            ctl, c = ep.controller, ep.config.controller
+            ctl.move_joints(plan["q_pre"])
+            ctl.settle()
+            ctl.ignore_geoms[:] = ep.scene.geom_shoot == i
+            goal = pick + 0.012 * plan["axis"]
+            path_s = math.ceil(max(c.min_move_s, 1.875 * float(np.linalg.norm(goal - ctl.cutter_pos()))
+                                   / c.approach_speed_m_s) * c.control_hz) / c.control_hz
+            took = ctl.move_tracking(lambda remaining, g=goal: g, plan["axis"], up=plan["up"], sensor=ep.cut_sensor)
+            now = ep.scene.keypoints_world()[i][PICK_INDEX]
+            out[armed] = (ctl.last_cut_trigger, took, path_s, float(np.linalg.norm(ctl.cutter_pos() - now)))
+        finally:
+            ep.scene.close()
+    (trig0, took0, path0, _), (trig1, took1, path1, err1) = out[0.0], out[0.02]
+    assert trig0 == "beam" and took0 > path0  # found in the wait, after the steering brought it back
+    assert trig1 == "beam" and took1 < path1  # cut on the path
+    assert err1 < 0.005
