@@ -371,9 +371,10 @@ class ArmIK:
                 lo, hi = self.model.jnt_range[:, 0], self.model.jnt_range[:, 1]
                 self.configuration.update(np.clip(q, lo + 1e-3, hi - 1e-3))
         _, q_best, pe, ae = best
-        reason = (f"not reached after {cfg.max_iters} iterations and {restarts} restarts: "
+        why = "" if allow_restarts or it == cfg.max_iters else " (an infeasible step, no restarts)"
+        reason = (f"not reached after {it} iterations and {restarts} restarts{why}: "
                   f"{pe * 1000:.1f} mm, {math.degrees(ae):.1f} deg off")
-        return IKResult(q_best, False, pe, ae, cfg.max_iters, restarts, reason)
+        return IKResult(q_best, False, pe, ae, it, restarts, reason)
 
 
 def ready_posture(ik: ArmIK, reach_m: float = 0.45, height_m: float = 0.3) -> np.ndarray:
