@@ -6,7 +6,8 @@ States (`State`), per target after one survey:
 
 * SURVEY: the wrist camera looks at the canopy from `survey_points_m` (camera IK, physical moves);
   detections are placed in the world from single frames and merged into candidates.
-* SELECT: candidates with a score >= `min_score` and a visible pick point, nearest the arm base first;
+* SELECT: candidates with a score >= `min_score` (`min_score_one_view` when one survey view saw them) and a
+  visible pick point, nearest the arm base first;
   the first whose observation, pre-cut and cut poses all solve (with collision avoidance against
   static copies of nearby branches) is the target; unreachable ones are dropped.
 * OBSERVE: camera at `standoff_m` from the pick point, looking along the approach; N frames at the
@@ -57,6 +58,7 @@ from harvest.survey import (
     merge_candidates,
     ray_distance_m,
     shoot_distance_m,
+    worth_a_target,
 )
 from harvest.timing import StageTimer
 from harvest.transfer import TransferPath, clear_transfer
@@ -376,10 +378,12 @@ class Episode:
             if self._plan(kp[PICK_INDEX], kp[LEAF3_NODE] - kp[PICK_INDEX], with_obstacles=False,
                           rng=score_rng) is not None:
                 self.in_scope.append(int(self.scene.shoot_ids[i]))
-        # shoot ids (the detector's, else the scorer's match: a scene index, mapped to its id)
+        # shoot ids (the detector's, else the scorer's match: a scene index, mapped to its id) of the candidates
+        # the score rule lets become targets: a shoot seen only below it is one the survey missed (since session 25;
+        # before, such a shoot left the count)
         self.survey_hits = {c.shoot_id_hint if c.shoot_id_hint is not None else
                             (None if (g := self._gt_index(None, c.pick_world)) is None else int(self.scene.shoot_ids[g]))
-                            for c in cands}
+                            for c in cands if worth_a_target(c, cfg.min_score, cfg.min_score_one_view)}
         return cands
 
     def _plan(self, pick: np.ndarray, stem: np.ndarray | None, with_obstacles: bool = True,
@@ -554,7 +558,7 @@ class Episode:
     def select(self, cands: list[Candidate]) -> tuple[Candidate, dict] | None:
         cfg = self.config
         start = self.controller.cutter_pos() if cfg.target_order == "cutter" else self.base
-        order = sorted((c for c in cands if c.score >= cfg.min_score and c.pick_conf > 0),
+        order = sorted((c for c in cands if worth_a_target(c, cfg.min_score, cfg.min_score_one_view)),
                        key=lambda c: (float(np.linalg.norm(c.pick_world - start)), -c.score))
         for c in order:
             plan = self._plan(c.pick_world, None)  # a single-frame stem direction is too noisy to plan with

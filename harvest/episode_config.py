@@ -80,6 +80,11 @@ class EpisodeConfig(Checked):
     localization_tolerance_m: float = spec(0.01, positive("m", 1.0), "a fused pick point counts within this distance")
     min_score: float = spec(0.3, fraction(), "survey candidates below this detector score are never targets "
                                            "(on ECS-Tea's flat F1 optimum at survey range: docs/model-card.md)")
+    # Session 25: over 80 seeds (4900-5219, ECS-Tea, 3 m/s) the candidates that one survey view saw with a score
+    # under 0.4 were 7 false candidates and 5 true shoots, none of them harvested (docs/harvest.md "Candidates that
+    # one survey view saw").
+    min_score_one_view: float = spec(0.4, fraction(), "... and those that only one survey view saw need at least "
+                                                      "this score (agreeing views are evidence of a shoot)")
     # off by default: a true shoot's fused leaf3 node can be centimetres off in depth; with ECS-Tea and the refiner
     # at 3 m/s (seeds 600-609) it refused 7 true shoots and harvested 64.4 % against 68.9 % without it
     shoot_check: bool = spec(False, Flag(), "a fused candidate whose 3-D size is not a tea shoot's is not cut")

@@ -81,6 +81,12 @@ class Candidate:
         return d / n if np.isfinite(n) and n > 1e-4 else None
 
 
+def worth_a_target(c: Candidate, min_score: float, min_score_one_view: float) -> bool:
+    """Whether a survey candidate may become a target: a visible pick point and a score of at least `min_score`, or
+    of at least `min_score_one_view` when only one survey view saw it."""
+    return c.pick_conf > 0 and c.score >= (min_score_one_view if c.views <= 1 else min_score)
+
+
 def ray_distance_m(a_world: np.ndarray, origin_m: np.ndarray, b_world: np.ndarray) -> float:
     """Median over the keypoints known in both of the distances of shoot b's world keypoints (8, 3) from the lines
     of sight through shoot a's from `origin_m` (m; NaN when none is known in both): small when a is b seen from

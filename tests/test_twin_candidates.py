@@ -12,7 +12,7 @@ import pytest
 import sim  # noqa: F401
 from harvest.episode import Episode, EpisodeConfig, twins_dropped
 from harvest.report import build_report
-from harvest.survey import Candidate, merge_candidates, ray_distance_m, shoot_distance_m
+from harvest.survey import Candidate, merge_candidates, ray_distance_m, shoot_distance_m, worth_a_target
 from sim.keypoints import PICK_INDEX
 from sim.scene import SceneConfig
 
@@ -102,7 +102,7 @@ def _episode_with_a_twin(monkeypatch: pytest.MonkeyPatch, gate_m: float, shoot_g
 
     def with_twin(self):
         cands = survey(self)
-        first = min((c for c in cands if c.score >= self.config.min_score and c.pick_conf > 0),
+        first = min((c for c in cands if worth_a_target(c, self.config.min_score, self.config.min_score_one_view)),
                     key=lambda c: float(np.linalg.norm(c.pick_world - self.base)))
         away = first.pick_world - self.base
         away[2] = 0.0

@@ -1,0 +1,77 @@
+"""The survey's score rule (`min_score`, and `min_score_one_view` for a candidate one survey view saw): which
+candidates become targets, and a shoot seen only below it is a target the survey missed (scored, not dropped)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sim  # noqa: F401
+from harvest.episode import Episode, EpisodeConfig
+from harvest.survey import merge_candidates, worth_a_target
+from perception.detector import Detection
+from perception.errors import ConfigError
+from sim.keypoints import PICK_INDEX
+from sim.scene import SceneConfig
+
+CI = Path(__file__).resolve().parent.parent / "assets" / "scenes" / "ci.toml"
+
+
+def det(score: float, pick, pick_conf: float = 0.9):
+    kw = np.full((8, 3), np.nan)
+    kw[PICK_INDEX] = pick
+    conf = np.full(8, 0.9)
+    conf[PICK_INDEX] = pick_conf
+    return Detection(np.zeros((8, 2)), conf, np.zeros(4), score), kw
+
+
+def test_a_candidate_one_view_saw_needs_the_higher_score():
+    a, b = det(0.35, [1.0, 0.0, 2.0]), det(0.33, [1.0, 0.01, 2.0])  # two views, 10 mm apart: one candidate
+    (two,) = merge_candidates([a, b])
+    assert two.views == 2 and two.score == pytest.approx(0.35)  # the better view's score
+    (one,) = merge_candidates([a])
+    assert one.views == 1
+    assert worth_a_target(two, 0.3, 0.4) and not worth_a_target(one, 0.3, 0.4)
+    assert worth_a_target(one, 0.3, 0.35)  # at the threshold counts
+    (high,) = merge_candidates([det(0.45, [1.0, 0.0, 2.0])])
+    assert worth_a_target(high, 0.3, 0.4)
+    (low_two,) = merge_candidates([det(0.29, [1.0, 0.0, 2.0]), det(0.28, [1.0, 0.0, 2.0])])
+    assert low_two.views == 2 and not worth_a_target(low_two, 0.3, 0.4)  # below min_score, views or not
+    (blind,) = merge_candidates([det(0.9, [1.0, 0.0, 2.0], pick_conf=0.0)])
+    assert not worth_a_target(blind, 0.3, 0.4)  # no visible pick point
+
+
+@pytest.mark.parametrize("value", [1.5, -0.1, float("nan")])
+def test_a_bad_one_view_score_is_named(value):
+    with pytest.raises(ConfigError, match="min_score_one_view"):
+        EpisodeConfig(min_score_one_view=value)
+
+
+def _episode_with_scores(monkeypatch: pytest.MonkeyPatch, score: float, one_view: float):
+    """The CI scene's oracle survey with every candidate's score set to `score` and each seen by one view."""
+    import harvest.episode
+
+    def rescored(found, *args, **kw):
+        return [dataclasses.replace(c, score=score, views=1) for c in merge_candidates(found, *args, **kw)]
+
+    monkeypatch.setattr(harvest.episode, "merge_candidates", rescored)
+    cfg = EpisodeConfig(scene=SceneConfig.from_toml(CI).with_seed(0), detector="oracle", targets=1,
+                        min_score_one_view=one_view)
+    return Episode(cfg).run()
+
+
+def test_shoots_seen_only_below_the_score_rule_are_targets_the_survey_missed(monkeypatch):
+    """Scored against ground truth: with every candidate at 0.35 from one view and the one-view threshold 0.4,
+    nothing is attempted and every in-scope shoot counts as a lost target 'missed in the survey' (before session
+    25 they left the count: a higher threshold would have raised the harvest rate for nothing); at 0.3 the same
+    survey gives an attempt."""
+    dropped = _episode_with_scores(monkeypatch, 0.35, 0.4)
+    assert dropped.in_scope > 0 and dropped.survey_detected == 0
+    assert len(dropped.targets) == dropped.in_scope
+    assert all(t.note == "missed in the survey" and not t.cut_attempted for t in dropped.targets)
+    kept = _episode_with_scores(monkeypatch, 0.35, 0.3)
+    assert kept.in_scope == dropped.in_scope and kept.survey_detected > 0
+    assert kept.targets[0].cut_attempted
