@@ -227,6 +227,8 @@ class Episode:
                                          self.timer.stage)
         self.frame_index = 0
         self._transfer_backoff = (0.0, 0.0)  # of the last transfer into an observation
+        self.in_scope: list[int] = []  # (scoring) the station's in-scope shoot ids, set by `survey`
+        self.dropped_reachable: dict[int, int] = {}  # (scoring) see `_score_unreachable`
         self.station, self.offset = 0, np.zeros(3)  # the row station the base stands at, its offset from the first
         self.state = State.SURVEY
 
@@ -566,7 +568,24 @@ class Episode:
             if plan is not None:
                 return c, plan
             self.unreachable += 1
+            self._score_unreachable(c)
         return None
+
+    def _score_unreachable(self, cand: Candidate) -> None:
+        """Scoring only: a candidate dropped as out of reach that is an in-scope true shoot whose true pick point
+        the arm can reach (the scorer's check, own IK stream) was lost to the survey's placement; it is kept in
+        `dropped_reachable` (shoot id -> scene index) and counted as a lost target unless another candidate of it
+        becomes a target."""
+        g = self._gt_index(cand.shoot_id_hint, cand.pick_world)
+        if g is None:
+            return
+        sid = int(self.scene.shoot_ids[g])
+        if sid not in self.in_scope or sid in self.dropped_reachable:
+            return
+        truth = self.scene.keypoints_world()[g]
+        rng = np.random.default_rng(np.random.SeedSequence([self.config.ik.seed, 0x5E1E, self.frame_index, sid]))
+        if self._plan(truth[PICK_INDEX], truth[LEAF3_NODE] - truth[PICK_INDEX], rng=rng) is not None:
+            self.dropped_reachable[sid] = g
 
     def transfer(self, q_goal: np.ndarray) -> TransferPath:
         """Joint moves from the command to q_goal along `harvest.transfer.clear_transfer`'s path, checked against
@@ -769,6 +788,7 @@ class Episode:
         cfg = self.config
         t_arrived = self.scene.time
         self.unreachable = 0
+        self.dropped_reachable = {}
         self.rejected = 0
         duplicates = 0
         dropped_shoots: dict[int, int] = {}  # shoot id -> scene index of true shoots dropped as twins
@@ -804,6 +824,11 @@ class Episode:
         for sid, gi in dropped_shoots.items():
             if sid not in targeted:
                 results.append(self._lost_unattempted(gi, "dropped as a twin of a cut shoot (a different shoot)"))
+                targeted.add(sid)
+        for sid, gi in self.dropped_reachable.items():
+            if sid not in targeted:
+                results.append(self._lost_unattempted(gi, "out of reach at selection (the survey's point; the true "
+                                                          "one is reachable: a localization error)"))
                 targeted.add(sid)
         # Shoots in scope that the survey never detected count as targets the robot missed.
         for sid in self.in_scope:

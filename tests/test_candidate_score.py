@@ -1,5 +1,6 @@
-"""The survey's score rule (`min_score`, and `min_score_one_view` for a candidate one survey view saw): which
-candidates become targets, and a shoot seen only below it is a target the survey missed (scored, not dropped)."""
+"""The survey's score rule (`min_score`, and `min_score_one_view` for a candidate one survey view saw) and the
+selection: which candidates become targets, and the in-scope shoots the rule or an unreachable survey point kept
+from being targets are scored as lost, not dropped."""
 
 from __future__ import annotations
 
@@ -75,3 +76,37 @@ def test_shoots_seen_only_below_the_score_rule_are_targets_the_survey_missed(mon
     kept = _episode_with_scores(monkeypatch, 0.35, 0.3)
     assert kept.in_scope == dropped.in_scope and kept.survey_detected > 0
     assert kept.targets[0].cut_attempted
+
+
+def _episode_with_a_shoot_out_of_reach(monkeypatch: pytest.MonkeyPatch, shoot_id: int | None, truth_too: bool):
+    """The CI scene's oracle episode (one attempt) where every plan for a point within 3 cm of shoot `shoot_id`'s
+    pick point fails: the selection's plans of its survey point (no stem direction) only, or with `truth_too` the
+    scorer's plans of its true point (with the stem) as well."""
+    plan = Episode._plan
+
+    def patched(self, pick, stem, *args, **kw):
+        if shoot_id is not None and (stem is None or truth_too):
+            gi = int(np.flatnonzero(self.scene.shoot_ids == shoot_id)[0])
+            if np.linalg.norm(np.asarray(pick) - self.scene.keypoints_world()[gi, PICK_INDEX]) < 0.03:
+                return None
+        return plan(self, pick, stem, *args, **kw)
+
+    monkeypatch.setattr(Episode, "_plan", patched)
+    cfg = EpisodeConfig(scene=SceneConfig.from_toml(CI).with_seed(0), detector="oracle", targets=1)
+    return Episode(cfg).run()
+
+
+def test_an_in_scope_shoot_dropped_at_selection_is_a_lost_target(monkeypatch):
+    """Scoring: the first target of the default run made unreachable at its survey point only is dropped at the
+    selection and counted as a lost target 'out of reach at selection ...' (before session 25 it left the count);
+    unreachable at its true point too, it is out of scope for the harvest and no target."""
+    first = _episode_with_a_shoot_out_of_reach(monkeypatch, None, False).targets[0]
+    assert first.cut_attempted and first.shoot_id is not None
+    lost = _episode_with_a_shoot_out_of_reach(monkeypatch, first.shoot_id, False)
+    mine = [t for t in lost.targets if t.shoot_id == first.shoot_id]
+    assert len(mine) == 1 and not mine[0].cut_attempted and not mine[0].cut_success
+    assert mine[0].note.startswith("out of reach at selection")
+    assert any(t.cut_attempted and t.shoot_id != first.shoot_id for t in lost.targets)  # the next candidate
+    assert lost.stations[0].unreachable >= 1
+    out = _episode_with_a_shoot_out_of_reach(monkeypatch, first.shoot_id, True)
+    assert all(t.shoot_id != first.shoot_id for t in out.targets)
