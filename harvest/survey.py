@@ -82,9 +82,9 @@ class Candidate:
 
 
 def worth_a_target(c: Candidate, min_score: float, min_score_one_view: float) -> bool:
-    """Whether a survey candidate may become a target: a visible pick point and a score of at least `min_score`, or
-    of at least `min_score_one_view` when only one survey view saw it."""
-    return c.pick_conf > 0 and c.score >= (min_score_one_view if c.views <= 1 else min_score)
+    """Whether a survey candidate may become a target: a visible pick point and a score of at least `min_score`, and
+    when only one survey view saw it of at least `min_score_one_view` too."""
+    return c.pick_conf > 0 and c.score >= (max(min_score, min_score_one_view) if c.views <= 1 else min_score)
 
 
 def ray_distance_m(a_world: np.ndarray, origin_m: np.ndarray, b_world: np.ndarray) -> float:

@@ -37,6 +37,7 @@ def test_a_candidate_one_view_saw_needs_the_higher_score():
     assert one.views == 1
     assert worth_a_target(two, 0.3, 0.4) and not worth_a_target(one, 0.3, 0.4)
     assert worth_a_target(one, 0.3, 0.35)  # at the threshold counts
+    assert not worth_a_target(one, 0.4, 0.2)  # a one-view threshold below min_score asks min_score
     (high,) = merge_candidates([det(0.45, [1.0, 0.0, 2.0])])
     assert worth_a_target(high, 0.3, 0.4)
     (low_two,) = merge_candidates([det(0.29, [1.0, 0.0, 2.0]), det(0.28, [1.0, 0.0, 2.0])])
