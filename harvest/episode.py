@@ -563,7 +563,9 @@ class Episode:
         order = sorted((c for c in cands if worth_a_target(c, cfg.min_score, cfg.min_score_one_view)),
                        key=lambda c: (float(np.linalg.norm(c.pick_world - start)), -c.score))
         for c in order:
-            plan = self._plan(c.pick_world, None)  # a single-frame stem direction is too noisy to plan with
+            plan = self._plan(c.pick_world, None)  # a single-frame stem direction is too noisy to plan with ...
+            if plan is None and cfg.select_with_stem and c.stem_dir is not None:  # ... but may be what reaches it
+                plan = self._plan(c.pick_world, c.keypoints_world[LEAF3_NODE] - c.pick_world)
             cands.remove(c)
             if plan is not None:
                 return c, plan

@@ -85,6 +85,12 @@ class EpisodeConfig(Checked):
     # one survey view saw").
     min_score_one_view: float = spec(0.4, fraction(), "... and those that only one survey view saw need at least "
                                                       "this score (agreeing views are evidence of a shoot)")
+    # Session 25, off by default: on the fresh seeds 5400-5419 at 3 m/s ECS-Tea harvested 3 shoots more with it, but
+    # the oracle's seed 5410 went unstable (a transfer pushed a leaf into a shoot's light segments), docs/harvest.md
+    # "Candidates that one survey view saw"
+    select_with_stem: bool = spec(False, Flag(), "a candidate whose survey point no approach from the base reaches is "
+                                                "planned again along its survey stem (perpendicular to it, the wrist "
+                                                "rolled to it) before it is dropped as out of reach")
     # off by default: a true shoot's fused leaf3 node can be centimetres off in depth; with ECS-Tea and the refiner
     # at 3 m/s (seeds 600-609) it refused 7 true shoots and harvested 64.4 % against 68.9 % without it
     shoot_check: bool = spec(False, Flag(), "a fused candidate whose 3-D size is not a tea shoot's is not cut")

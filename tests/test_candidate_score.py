@@ -79,7 +79,8 @@ def test_shoots_seen_only_below_the_score_rule_are_targets_the_survey_missed(mon
     assert kept.targets[0].cut_attempted
 
 
-def _episode_with_a_shoot_out_of_reach(monkeypatch: pytest.MonkeyPatch, shoot_id: int | None, truth_too: bool):
+def _episode_with_a_shoot_out_of_reach(monkeypatch: pytest.MonkeyPatch, shoot_id: int | None, truth_too: bool,
+                                       select_with_stem: bool = False):
     """The CI scene's oracle episode (one attempt) where every plan for a point within 3 cm of shoot `shoot_id`'s
     pick point fails: the selection's plans of its survey point (no stem direction) only, or with `truth_too` the
     scorer's plans of its true point (with the stem) as well."""
@@ -93,7 +94,8 @@ def _episode_with_a_shoot_out_of_reach(monkeypatch: pytest.MonkeyPatch, shoot_id
         return plan(self, pick, stem, *args, **kw)
 
     monkeypatch.setattr(Episode, "_plan", patched)
-    cfg = EpisodeConfig(scene=SceneConfig.from_toml(CI).with_seed(0), detector="oracle", targets=1)
+    cfg = EpisodeConfig(scene=SceneConfig.from_toml(CI).with_seed(0), detector="oracle", targets=1,
+                        select_with_stem=select_with_stem)
     return Episode(cfg).run()
 
 
@@ -111,3 +113,14 @@ def test_an_in_scope_shoot_dropped_at_selection_is_a_lost_target(monkeypatch):
     assert lost.stations[0].unreachable >= 1
     out = _episode_with_a_shoot_out_of_reach(monkeypatch, first.shoot_id, True)
     assert all(t.shoot_id != first.shoot_id for t in out.targets)
+
+
+def test_a_survey_point_no_approach_from_the_base_reaches_is_planned_along_its_stem(monkeypatch):
+    """`select_with_stem`: the default run's first target made unreachable to the stem-less plan only is planned
+    again along its survey stem and attempted first, as in the default run; without the option it is dropped."""
+    first = _episode_with_a_shoot_out_of_reach(monkeypatch, None, False).targets[0]
+    kept = _episode_with_a_shoot_out_of_reach(monkeypatch, first.shoot_id, False, select_with_stem=True)
+    assert kept.targets[0].shoot_id == first.shoot_id and kept.targets[0].cut_attempted
+    assert kept.stations[0].unreachable == 0
+    dropped = _episode_with_a_shoot_out_of_reach(monkeypatch, first.shoot_id, False, select_with_stem=False)
+    assert dropped.targets[0].shoot_id != first.shoot_id
