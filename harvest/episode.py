@@ -552,10 +552,16 @@ class Episode:
         stream), or a localization error that moved the point out of reach."""
         if not np.isfinite(truth).all():  # not a shoot: nothing to compare with (stop() says so)
             return "out of reach"
-        rng = np.random.default_rng(np.random.SeedSequence([self.config.ik.seed, 0x0A7E, self.frame_index]))
-        reachable = self._plan(truth[PICK_INDEX], truth[LEAF3_NODE] - truth[PICK_INDEX], rng=rng) is not None
-        return ("fused pick point out of reach (the true one is reachable: a localization error)" if reachable
+        return ("fused pick point out of reach (the true one is reachable: a localization error)"
+                if self._true_pick_reachable(truth, 0x0A7E, self.frame_index)
                 else "out of reach (the true pick point is unreachable too)")
+
+    def _true_pick_reachable(self, truth: np.ndarray, *stream: int) -> bool:
+        """Scoring only: whether the scorer's plan (obstacles, the true stem) reaches a true shoot's pick point
+        (keypoints (8, 3)); its IK restarts draw from a stream of their own keyed by `stream`, so scoring never
+        changes the arm's later motions."""
+        rng = np.random.default_rng(np.random.SeedSequence([self.config.ik.seed, *stream]))
+        return self._plan(truth[PICK_INDEX], truth[LEAF3_NODE] - truth[PICK_INDEX], rng=rng) is not None
 
     def select(self, cands: list[Candidate]) -> tuple[Candidate, dict] | None:
         cfg = self.config
@@ -575,7 +581,7 @@ class Episode:
 
     def _score_unreachable(self, cand: Candidate) -> None:
         """Scoring only: a candidate dropped as out of reach that is an in-scope true shoot whose true pick point
-        the arm can reach (the scorer's check, own IK stream) was lost to the survey's placement; it is kept in
+        the arm can reach (`_true_pick_reachable`) was lost to the survey's placement; it is kept in
         `dropped_reachable` (shoot id -> scene index) and counted as a lost target unless another candidate of it
         becomes a target."""
         g = self._gt_index(cand.shoot_id_hint, cand.pick_world)
@@ -584,9 +590,7 @@ class Episode:
         sid = int(self.scene.shoot_ids[g])
         if sid not in self.in_scope or sid in self.dropped_reachable:
             return
-        truth = self.scene.keypoints_world()[g]
-        rng = np.random.default_rng(np.random.SeedSequence([self.config.ik.seed, 0x5E1E, self.frame_index, sid]))
-        if self._plan(truth[PICK_INDEX], truth[LEAF3_NODE] - truth[PICK_INDEX], rng=rng) is not None:
+        if self._true_pick_reachable(self.scene.keypoints_world()[g], 0x5E1E, self.frame_index, sid):
             self.dropped_reachable[sid] = g
 
     def transfer(self, q_goal: np.ndarray) -> TransferPath:
