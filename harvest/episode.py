@@ -868,7 +868,7 @@ class Episode:
                              sum(s.unreachable for s in stations), sum(s.rejected for s in stations),
                              sum(r.contacts for r in results), self.scene.time, self.timer.wall_s(),
                              self.timer.split(), dict(self.controller.budget.seconds), stations,
-                             sum(s.duplicates for s in stations))
+                             sum(s.duplicates for s in stations), self.scene.substeps_taken)
 
 
 def run_episode(config: EpisodeConfig, recorder=None, progress=None, scene: Scene | None = None) -> EpisodeResult:

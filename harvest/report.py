@@ -132,7 +132,8 @@ def build_report(result, version: str) -> dict:
                             result.unreachable, result.rejected, result.duplicates),
         "timing": {"wall_s": round(result.wall_s, 3), "sim_s": round(result.sim_s, 4),
                    "split_wall_s": {k: round(v, 3) for k, v in result.split_s.items()},
-                   "split_sim_s": {k: round(v, 4) for k, v in result.split_sim_s.items()}},
+                   "split_sim_s": {k: round(v, 4) for k, v in result.split_sim_s.items()},
+                   "impact_substeps": int(result.impact_substeps)},
         "row": row_entry(result),
     }
 

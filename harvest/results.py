@@ -82,6 +82,7 @@ class EpisodeResult:
     split_sim_s: dict[str, float] = field(default_factory=dict)  # simulated s per "state:motion" (cycle budget)
     stations: list[StationResult] = field(default_factory=list)  # one per tree of the row, in the order visited
     duplicates: int = 0  # candidates dropped as twins of a shoot cut before (duplicate_gate_m)
+    impact_substeps: int = 0  # physics substeps of the steps split for an arm impact (sim.substeps)
 
 
 def cut_miss_note(cut_error_mm: float, pick_error_mm: float, localization_tolerance_mm: float,

@@ -30,6 +30,7 @@ from sim.config_dict import config_from_dict
 from sim.depth_noise import D435DepthNoise
 from sim.errors import ConfigError, SimulationError
 from sim.ground_truth import shoot_boxes, union_with_keypoints, visibility
+from sim.substeps import impact_substeps
 from sim.tree import RowConfig, TreeConfig, frame_from_z, generate_layout, place_layout
 from sim.tree_builder import TREE_CONAFFINITY, TREE_CONTYPE, ChainModes, TreeHandles, add_tree, finalize_tree
 from sim.wind import WindConfig, WindField, cross, drag_forces
@@ -56,6 +57,10 @@ class SceneConfig(Checked):
     row: RowConfig = field(default_factory=RowConfig)  # one tree, or a row of them (the arm faces the first)
     timestep_s: float = spec(0.002, Number(1e-4, 0.005, unit="s"), "physics time step")
     background: bool = spec(True, Flag(), "ground, sky and background trees")
+    substep_speed_rad_s: float = spec(25.0, Number(0.0, unit="rad/s"),
+                                      "a step while the fastest tree hinge turns faster than this is split into "
+                                      "ceil(speed / this) substeps (arm impacts; sway stays under 6 rad/s); 0 = never")
+    max_substeps: int = spec(32, integer(1, 1000), "at most this many substeps per physics step")
 
     def check(self) -> None:
         if self.row.count > 1 and self.row.spacing_m < 2 * self.tree.canopy_radius_m:
@@ -347,6 +352,8 @@ class Scene:
         rail = name2id(mujoco.mjtObj.mjOBJ_JOINT, RAIL_JOINT)
         self.rail_qadr = int(m.jnt_qposadr[rail]) if rail >= 0 else None
         self.rail_dofadr = int(m.jnt_dofadr[rail]) if rail >= 0 else None
+        self.tree_dofadr = np.array([m.jnt_dofadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, j)] for j, _ in self.handles.joints],
+                                    dtype=int)
         self.rail_actuator = name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, RAIL_ACTUATOR) if rail >= 0 else None
         self.removed = np.zeros(len(self.shoot_ids), dtype=bool)
         self.drag_active = np.ones(len(drag), dtype=bool)
@@ -369,6 +376,7 @@ class Scene:
         self.set_arm_q(np.array(cfg.arm.survey_q_rad))
         self.wind = WindField(cfg.wind, seed=self.episode_seed)
         self._wind_u, self._wind_next_t = None, 0.0
+        self.substeps_taken = 0  # substeps of the split (impact) steps since the reset
         self.noise = D435DepthNoise(cfg.camera, self.intrinsics,
                                     np.random.default_rng(np.random.SeedSequence([self.episode_seed, 0xD435])))
         mujoco.mj_forward(self.model, self.data)
@@ -429,14 +437,31 @@ class Scene:
         """Advance n physics steps with wind; an unstable step raises SimulationError (never a silent reset).
 
         With wind.drag_update = "field" the drag is recomputed when the gust field is sampled (every
-        1/field_rate_hz) and held in between; "step" recomputes it every step (docs/simulator.md: the difference)."""
-        d = self.data
+        1/field_rate_hz) and held in between; "step" recomputes it every step (docs/simulator.md: the difference).
+        A step begun while a tree hinge turns faster than substep_speed_rad_s (an arm impact) is taken as
+        `sim.substeps.impact_substeps` equal substeps, the drag recomputed before each."""
+        m, d = self.model, self.data
+        cfg = self.config
         every_step = self.wind.cfg.drag_update == "step"
         for _ in range(n):
             t = d.time
             if every_step or t >= self._wind_next_t or self._wind_u is None:
                 self.apply_wind()
-            mujoco.mj_step(self.model, d)
+            k = (impact_substeps(float(np.max(np.abs(d.qvel[self.tree_dofadr]))), cfg.substep_speed_rad_s,
+                                 cfg.max_substeps) if len(self.tree_dofadr) else 1)
+            if k == 1:
+                mujoco.mj_step(m, d)
+            else:
+                dt = m.opt.timestep
+                m.opt.timestep = dt / k
+                try:
+                    for i in range(k):
+                        if i:
+                            self.apply_wind()
+                        mujoco.mj_step(m, d)
+                finally:
+                    m.opt.timestep = dt
+                self.substeps_taken += k
             if d.warning[BAD_QACC].number or not np.isfinite(d.qpos).all():  # MuJoCo has reset the state
                 raise SimulationError(
                     f"the simulation went unstable at t={t:.4f} s (non-finite accelerations or state): the "
