@@ -276,12 +276,17 @@ class ArmIK:
         return tasks, up
 
     # ------------------------------------------------------------------ queries
+    def site_frame(self, q: np.ndarray, site: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """World position (3,) and rotation (3, 3) of `site` (default: the cutter's) at joint angles q."""
+        self.configuration.update(np.asarray(q, float))
+        T = self.configuration.get_transform_frame_to_world(site or self.desc.cutter_site, "site").as_matrix()
+        return T[:3, 3].copy(), T[:3, :3].copy()
+
     def site_pose(self, q: np.ndarray, site: str | None = None) -> tuple[np.ndarray, np.ndarray]:
         """World position and pointing axis of `site` at joint angles q."""
         site = site or self.desc.cutter_site
-        self.configuration.update(np.asarray(q, float))
-        T = self.configuration.get_transform_frame_to_world(site, "site").as_matrix()
-        return T[:3, 3].copy(), T[:3, :3] @ np.asarray(self.site_axes(site)[0])
+        p, R = self.site_frame(q, site)
+        return p, R @ np.asarray(self.site_axes(site)[0])
 
     def clearance_m(self, q: np.ndarray) -> float:
         """Smallest distance between arm geoms and the obstacle copies at q, at most 0.5 m (inf without obstacles)."""

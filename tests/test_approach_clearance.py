@@ -12,12 +12,6 @@ from sim.ik import ArmIK, Box, Capsule, ClearanceModel, joint_path, obstacle_dis
 from sim.rotations import axis_rotation
 
 
-def _cutter_frame(ik: ArmIK, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    ik.configuration.update(q)
-    T = ik.configuration.get_transform_frame_to_world(ik.cutter_site, "site").as_matrix()
-    return T[:3, 3].copy(), T[:3, :3].copy()
-
-
 def test_axis_rotation_turns_a_vector_about_an_axis_by_the_right_hand_rule():
     np.testing.assert_allclose(axis_rotation(np.array([0, 0, 2.0]), math.pi / 2) @ np.array([1.0, 0, 0]), [0, 1, 0],
                                atol=1e-12)
@@ -32,7 +26,7 @@ def test_clearance_is_the_distance_from_the_blade_tips_to_a_capsule_in_front_of_
     arm = ArmConfig()
     ik = ArmIK(arm)
     q = ik.nominal_q
-    p, R = _cutter_frame(ik, q)
+    p, R = ik.site_frame(q)
     r = 0.005
     for d in (0.05, 0.02):
         c = p + d * R[:, 2]
@@ -163,7 +157,7 @@ def test_clearance_to_a_box_face_on_in_front_of_the_blades_is_its_distance_less_
     arm = ArmConfig()
     ik = ArmIK(arm)
     q = ik.nominal_q
-    p, R = _cutter_frame(ik, q)
+    p, R = ik.site_frame(q)
     for d, h in ((0.05, 0.001), (0.02, 0.003)):
         box = Box(p + d * R[:, 2], R, np.array([0.02, 0.02, h]))
         assert ClearanceModel(arm, [box], 0.1).clearance_m(q) == pytest.approx(d - h, abs=3e-4)

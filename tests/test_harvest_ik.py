@@ -66,16 +66,10 @@ def test_collision_avoidance_keeps_clearance():
         assert ik.clearance_m(res.q) > 0.0
 
 
-def _cutter_frame(ik: ArmIK, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    ik.configuration.update(q)
-    T = ik.configuration.get_transform_frame_to_world(ik.cutter_site, "site").as_matrix()
-    return T[:3, 3].copy(), T[:3, :3].copy()
-
-
 def _approach_from(ik: ArmIK, q0: np.ndarray, d_m: float) -> np.ndarray:
     """The controller's continuous approach by hand: IK iterations from q0 along the straight line d_m further
     along the cutter's axis (3 per tick, 40 ticks), then 40 more ticks at the goal."""
-    p, R = _cutter_frame(ik, q0)
+    p, R = ik.site_frame(q0)
     q = q0.copy()
     for s in [*np.linspace(0.0, 1.0, 40), *[1.0] * 40]:
         q = ik.iterate(q, p + s * d_m * R[:, 2], R[:, 2], iterations=3, up=R[:, 1])
@@ -88,14 +82,14 @@ def test_without_restarts_the_cut_pose_is_the_one_the_continuous_approach_reache
     pre-cut pose never gets to: `restarts=False` answers not reached, about as far off as the approach ends. A
     cut 4 cm back on the same branch converges without restarts to the joints the approach ends at."""
     q0 = np.array([2.0781, -1.2644, 3.1406, 2.2056, 0.2986, 0.1255])
-    p, R = _cutter_frame(ik, q0)
+    p, R = ik.site_frame(q0)
     ahead = p + 0.06 * R[:, 2]
     free = ik.solve(ahead, R[:, 2], q0=q0, up=R[:, 1], rng=np.random.default_rng(0))
     assert free.converged and free.restarts >= 1
     assert np.max(np.abs(np.angle(np.exp(1j * (free.q - q0))))) > 1.0  # another branch
     stay = ik.solve(ahead, R[:, 2], q0=q0, up=R[:, 1], restarts=False)
     assert not stay.converged and stay.restarts == 0
-    reached = _cutter_frame(ik, _approach_from(ik, q0, 0.06))[0]
+    reached = ik.site_frame(_approach_from(ik, q0, 0.06))[0]
     assert np.linalg.norm(reached - ahead) > 0.05  # the approach stops about 6 cm short, at the elbow's limit
     assert stay.position_error_m == pytest.approx(np.linalg.norm(reached - ahead), abs=0.002)
     back = ik.solve(p - 0.04 * R[:, 2], R[:, 2], q0=q0, up=R[:, 1], restarts=False)
