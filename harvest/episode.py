@@ -49,7 +49,14 @@ from harvest.episode_config import (
     EpisodeConfig,
 )
 from harvest.metrics import cut_offset_mm
-from harvest.results import EpisodeResult, StationResult, TargetResult, cut_miss_note, shoot_parts_met
+from harvest.results import (
+    EpisodeResult,
+    StationResult,
+    TargetResult,
+    cut_miss_note,
+    out_of_reach_note,
+    shoot_parts_met,
+)
 from harvest.survey import (
     LEAF3_NODE,
     Candidate,
@@ -228,7 +235,7 @@ class Episode:
         self.frame_index = 0
         self._transfer_backoff = (0.0, 0.0)  # of the last transfer into an observation
         self.in_scope: list[int] = []  # (scoring) the station's in-scope shoot ids, set by `survey`
-        self.dropped_reachable: dict[int, int] = {}  # (scoring) see `_score_unreachable`
+        self.dropped_reachable: dict[int, tuple[int, float]] = {}  # (scoring) see `_score_unreachable`
         self.station, self.offset = 0, np.zeros(3)  # the row station the base stands at, its offset from the first
         self.state = State.SURVEY
 
@@ -547,14 +554,15 @@ class Episode:
 
         return goal
 
-    def _unreachable_note(self, truth: np.ndarray) -> str:
-        """Why no plan reaches the fused point: the true point out of reach too (the scorer's check, own IK
-        stream), or a localization error that moved the point out of reach."""
+    def _unreachable_note(self, truth: np.ndarray, pick: np.ndarray) -> str:
+        """Why no plan reaches the fused point `pick`: the true point out of reach too (the scorer's check, own IK
+        stream), a localization error that moved the point out of reach, or the edge of reach
+        (`harvest.results.out_of_reach_note`)."""
         if not np.isfinite(truth).all():  # not a shoot: nothing to compare with (stop() says so)
             return "out of reach"
-        return ("fused pick point out of reach (the true one is reachable: a localization error)"
-                if self._true_pick_reachable(truth, 0x0A7E, self.frame_index)
-                else "out of reach (the true pick point is unreachable too)")
+        return out_of_reach_note(float(np.linalg.norm(pick - truth[PICK_INDEX])) * 1000,
+                                 self.config.localization_tolerance_m * 1000,
+                                 self._true_pick_reachable(truth, 0x0A7E, self.frame_index))
 
     def _true_pick_reachable(self, truth: np.ndarray, *stream: int) -> bool:
         """Scoring only: whether the scorer's plan (obstacles, the true stem) reaches a true shoot's pick point
@@ -582,16 +590,17 @@ class Episode:
     def _score_unreachable(self, cand: Candidate) -> None:
         """Scoring only: a candidate dropped as out of reach that is an in-scope true shoot whose true pick point
         the arm can reach (`_true_pick_reachable`) was lost to the survey's placement; it is kept in
-        `dropped_reachable` (shoot id -> scene index) and counted as a lost target unless another candidate of it
-        becomes a target."""
+        `dropped_reachable` (shoot id -> scene index, the survey point's error in mm) and counted as a lost target
+        unless another candidate of it becomes a target."""
         g = self._gt_index(cand.shoot_id_hint, cand.pick_world)
         if g is None:
             return
         sid = int(self.scene.shoot_ids[g])
         if sid not in self.in_scope or sid in self.dropped_reachable:
             return
-        if self._true_pick_reachable(self.scene.keypoints_world()[g], 0x5E1E, self.frame_index, sid):
-            self.dropped_reachable[sid] = g
+        truth = self.scene.keypoints_world()[g]
+        if self._true_pick_reachable(truth, 0x5E1E, self.frame_index, sid):
+            self.dropped_reachable[sid] = (g, float(np.linalg.norm(cand.pick_world - truth[PICK_INDEX])) * 1000)
 
     def transfer(self, q_goal: np.ndarray) -> TransferPath:
         """Joint moves from the command to q_goal along `harvest.transfer.clear_transfer`'s path, checked against
@@ -699,7 +708,7 @@ class Episode:
         stem = stem if np.isfinite(stem).all() and np.linalg.norm(stem) > 1e-4 else None
         plan = self._replan(pick, plan["turn_deg"], stems=(stem, None), standoff=False)
         if plan is None:
-            return stop(self._unreachable_note(gt))
+            return stop(self._unreachable_note(gt, pick))
         res.approach_turn_deg = plan["turn_deg"]
         self.controller.ignore_geoms[:] = (sc.geom_shoot == gi) if gi is not None else False
         self._set_state(State.PRECUT)
@@ -831,10 +840,10 @@ class Episode:
             if sid not in targeted:
                 results.append(self._lost_unattempted(gi, "dropped as a twin of a cut shoot (a different shoot)"))
                 targeted.add(sid)
-        for sid, gi in self.dropped_reachable.items():
+        for sid, (gi, off_mm) in self.dropped_reachable.items():
             if sid not in targeted:
-                results.append(self._lost_unattempted(gi, "out of reach at selection (the survey's point; the true "
-                                                          "one is reachable: a localization error)"))
+                results.append(self._lost_unattempted(gi, out_of_reach_note(off_mm, cfg.localization_tolerance_m * 1000,
+                                                                            True, at_selection=True)))
                 targeted.add(sid)
         # Shoots in scope that the survey never detected count as targets the robot missed.
         for sid in self.in_scope:

@@ -85,6 +85,27 @@ class EpisodeResult:
     impact_substeps: int = 0  # physics substeps of the steps split for an arm impact (sim.substeps)
 
 
+def out_of_reach_note(point_error_mm: float, tolerance_mm: float, true_reachable: bool,
+                      at_selection: bool = False) -> str:
+    """The scorer's note on a target lost as out of reach: the point the robot planned for (the fused one, or with
+    `at_selection` the survey's) is point_error_mm from the true pick point; whether the scorer's own plan reaches
+    the true one (`true_reachable`). Within tolerance_mm of it the loss is the planner's, not localization's:
+    "out of reach at the edge" (the re-plan keeps its approach turn, the IK restarts from its own stream) or, at
+    selection, the stem-less plan (an upright stem assumed) against the scorer's along the true stem."""
+    off = f"{point_error_mm:.1f} mm"
+    close = bool(point_error_mm <= tolerance_mm)
+    if at_selection:
+        return (f"out of reach at selection (the survey's point, {off} from the true one, planned with an upright "
+                "stem; the scorer's plan along the true stem reaches the true one)" if close else
+                f"out of reach at selection (the survey's point, {off} from the true one; the true one is reachable: "
+                "a localization error)")
+    if not true_reachable:
+        return "out of reach (the true pick point is unreachable too)"
+    return (f"out of reach at the edge (the fused pick point, {off} from the true one, on the re-plan's approach "
+            "turn; the scorer's plan reaches the true one)" if close else
+            f"fused pick point out of reach (the true one, {off} away, is reachable: a localization error)")
+
+
 def cut_miss_note(cut_error_mm: float, pick_error_mm: float, localization_tolerance_mm: float,
                   met_parts: Sequence[str] = (), along_beside_mm: tuple[float, float] | None = None) -> str:
     """The scorer's note on a missed cut: "cut missed (X mm)" when the fused pick point was within the

@@ -12,6 +12,7 @@ import pytest
 
 import sim  # noqa: F401
 from harvest.episode import Episode, EpisodeConfig
+from harvest.results import out_of_reach_note
 from harvest.survey import merge_candidates, worth_a_target
 from perception.detector import Detection
 from perception.errors import ConfigError
@@ -109,6 +110,7 @@ def test_an_in_scope_shoot_dropped_at_selection_is_a_lost_target(monkeypatch):
     mine = [t for t in lost.targets if t.shoot_id == first.shoot_id]
     assert len(mine) == 1 and not mine[0].cut_attempted and not mine[0].cut_success
     assert mine[0].note.startswith("out of reach at selection")
+    assert "planned with an upright stem" in mine[0].note  # the oracle's survey point is within tolerance
     assert any(t.cut_attempted and t.shoot_id != first.shoot_id for t in lost.targets)  # the next candidate
     assert lost.stations[0].unreachable >= 1
     out = _episode_with_a_shoot_out_of_reach(monkeypatch, first.shoot_id, True)
@@ -124,3 +126,20 @@ def test_a_survey_point_no_approach_from_the_base_reaches_is_planned_along_its_s
     assert kept.stations[0].unreachable == 0
     dropped = _episode_with_a_shoot_out_of_reach(monkeypatch, first.shoot_id, False, select_with_stem=False)
     assert dropped.targets[0].shoot_id != first.shoot_id
+
+
+@pytest.mark.parametrize("err_mm, reachable, at_selection, start, words", [
+    (0.9, True, False, "out of reach at the edge (", "0.9 mm from the true one"),
+    (25.04, True, False, "fused pick point out of reach (", "25.0 mm away, is reachable: a localization error"),
+    (25.0, False, False, "out of reach (the true pick point is unreachable too)", ""),
+    (0.9, False, False, "out of reach (the true pick point is unreachable too)", ""),
+    (10.0, True, True, "out of reach at selection (", "planned with an upright stem"),
+    (10.05, True, True, "out of reach at selection (", "10.1 mm from the true one; the true one is reachable: a "
+                                                       "localization error"),
+])
+def test_out_of_reach_notes_name_the_planner_within_tolerance_and_localization_beyond(err_mm, reachable,
+                                                                                     at_selection, start, words):
+    """A planned point within the localization tolerance (10 mm) of the true one is the planner's loss, beyond it
+    localization's; a true point the scorer cannot reach either is out of reach whatever the error."""
+    note = out_of_reach_note(err_mm, 10.0, reachable, at_selection=at_selection)
+    assert note.startswith(start) and words in note
