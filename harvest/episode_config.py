@@ -85,9 +85,10 @@ class EpisodeConfig(Checked):
     # one survey view saw").
     min_score_one_view: float = spec(0.4, fraction(), "... and those that only one survey view saw need at least "
                                                       "this score (agreeing views are evidence of a shoot)")
-    # Session 25, off by default: on the fresh seeds 5400-5419 at 3 m/s ECS-Tea harvested 3 shoots more with it, but
-    # the oracle's seed 5410 went unstable (a transfer pushed a leaf into a shoot's light segments), docs/harvest.md
-    # "Candidates that one survey view saw"
+    # Off by default: session 25 (5400-5419, 3 m/s) ECS-Tea 3 shoots more, but the oracle's seed 5410 went unstable
+    # (fixed in session 26 by the impact substeps); session 26 on fresh seeds 5600-5719 at 3 m/s: ECS-Tea 1 shoot
+    # more in 2 more targets, the oracle the same shoots in 6 more targets (edge-of-reach shoots the re-plan then
+    # cannot reach): docs/harvest.md "Impact substeps and select_with_stem again (session 26)"
     select_with_stem: bool = spec(False, Flag(), "a candidate whose survey point no approach from the base reaches is "
                                                 "planned again along its survey stem (perpendicular to it, the wrist "
                                                 "rolled to it) before it is dropped as out of reach")
