@@ -28,6 +28,7 @@ scene: $(STAMP)
 # work, and CI has two cores.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)

@@ -168,7 +168,8 @@ def beam_site_names(spec_or_model, cfg: ArmConfig) -> list[str]:
     return [n for n in names if n and n.startswith(prefix)]
 
 
-def _describe_beams(m: mujoco.MjModel, cfg: ArmConfig, cutter: str) -> tuple[tuple[str, ...], ...]:
+def _describe_beams(m: mujoco.MjModel, cfg: ArmConfig, cutter: str
+                    ) -> tuple[tuple[str, ...], tuple[float, ...], tuple[float, ...]]:
     """(beam sites, distance along each from its origin to the blade tips' plane, its offset from the blade axis
     across the mouth), at the arm's survey pose; a beam that does not look towards the tips, passes more than 2 cm
     beside them or meets the arm's own geoms is a ConfigError."""
@@ -260,8 +261,9 @@ def add_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float, parent: mujoco
     parent = base
     link_rgba = [[0.55, 0.7, 0.85, 1], [0.85, 0.87, 0.9, 1]]
     for k in range(6):
+        pos: list[float]
         if k == 0:
-            pos, quat = [0, 0, 0], [1, 0, 0, 0]
+            pos, quat = [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]
         else:
             pos, quat = [UR5E_A[k - 1], 0, UR5E_D[k - 1]], _quat_rx(UR5E_ALPHA[k - 1])
         body = parent.add_body(name=f"link{k + 1}", pos=pos, quat=quat, gravcomp=1.0)
@@ -334,6 +336,8 @@ def attach_mjcf_arm(spec: mujoco.MjSpec, cfg: ArmConfig, fovy_deg: float,
     MjSpec.attach, its names prefixed MJCF_PREFIX: its geoms get the arm's contact convention (touch the tree,
     not each other), its bodies gravity compensation, its own actuators are replaced by position servos
     act_<joint> (gains kp/kv[0]), and a MuJoCo camera is added at the camera site."""
+    if cfg.mjcf_path is None:
+        raise ConfigError("arm.mjcf_path", None, "is needed to attach an MJCF arm")
     child, arm_joints = load_mjcf_arm(cfg.mjcf_path)
     child.compiler.degree = False
     for act in list(child.actuators):

@@ -247,7 +247,7 @@ class ArmIK:
                 collision_detection_distance=cfg.collision_detection_distance_m))
         self.posture = mink.PostureTask(self.model, cost=cfg.posture_cost)
         self.posture.set_target(self.nominal_q)
-        self._tasks: dict[str, tuple[mink.FrameTask, mink.AxisAlignTask]] = {}
+        self._tasks: dict[str, tuple[mink.FrameTask, mink.AxisAlignTask, mink.AxisAlignTask]] = {}
 
     def _site_tasks(self, site: str) -> tuple[mink.FrameTask, mink.AxisAlignTask, mink.AxisAlignTask]:
         if site not in self._tasks:
@@ -350,7 +350,7 @@ class ArmIK:
         tasks, up = self._set_goal(site, p_goal, axis_goal, up)
         self.configuration.update(start)
         best = (math.inf, start.copy(), math.inf, math.inf)
-        allow_restarts, restarts = restarts, 0
+        allow_restarts, n_restarts = restarts, 0
         for it in range(1, cfg.max_iters + 1):
             try:
                 v = mink.solve_ik(self.configuration, tasks, cfg.dt_s, "daqp", damping=1e-6, limits=self.limits)
@@ -364,22 +364,22 @@ class ArmIK:
                     best = (score, self.configuration.q.copy(), pe, max(ae, ue))
                 if pe < cfg.position_tol_m and ae < cfg.axis_tol_rad and ue < cfg.up_tol_rad:
                     return IKResult(self.nearest_equivalent(self.configuration.q, start), True, pe, ae, it,
-                                    restarts)
+                                    n_restarts)
             if v is None and not allow_restarts:
                 break
             if allow_restarts and (v is None or it % cfg.restart_every == 0):
                 if it == cfg.max_iters:
                     break
-                restarts += 1
-                base = self.nominal_q if restarts % 2 else start
+                n_restarts += 1
+                base = self.nominal_q if n_restarts % 2 else start
                 q = base + rng.normal(0.0, cfg.restart_sigma_rad, base.shape)
                 lo, hi = self.model.jnt_range[:, 0], self.model.jnt_range[:, 1]
                 self.configuration.update(np.clip(q, lo + 1e-3, hi - 1e-3))
         _, q_best, pe, ae = best
         why = "" if allow_restarts or it == cfg.max_iters else " (an infeasible step, no restarts)"
-        reason = (f"not reached after {it} iterations and {restarts} restarts{why}: "
+        reason = (f"not reached after {it} iterations and {n_restarts} restarts{why}: "
                   f"{pe * 1000:.1f} mm, {math.degrees(ae):.1f} deg off")
-        return IKResult(q_best, False, pe, ae, it, restarts, reason)
+        return IKResult(q_best, False, pe, ae, it, n_restarts, reason)
 
 
 def ready_posture(ik: ArmIK, reach_m: float = 0.45, height_m: float = 0.3) -> np.ndarray:

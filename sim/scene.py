@@ -306,7 +306,8 @@ class Scene:
 
     def arm_config_here(self) -> ArmConfig:
         """The arm's config with its base where it stands now (for kinematics on an arm-alone model: sim.ik)."""
-        return dataclasses.replace(self.config.arm, base_pos_m=tuple(float(x) for x in self.base_pos_m()))
+        x, y, z = (float(v) for v in self.base_pos_m())
+        return dataclasses.replace(self.config.arm, base_pos_m=(x, y, z))
 
     def _index(self) -> None:
         """Id lookups for sites, geoms, drag elements and arm joints."""
@@ -317,8 +318,8 @@ class Scene:
         self.site_ids = np.array([[name2id(mujoco.mjtObj.mjOBJ_SITE, s) for s in h.sites] for h in self.handles.shoots])
         self.geom_shoot = np.full(m.ngeom, -1, dtype=np.int32)
         for i, h in enumerate(self.handles.shoots):
-            for g in h.geoms:
-                self.geom_shoot[name2id(mujoco.mjtObj.mjOBJ_GEOM, g)] = i
+            for geom in h.geoms:
+                self.geom_shoot[name2id(mujoco.mjtObj.mjOBJ_GEOM, geom)] = i
         # Radius of thin structures (capsules of twigs and stems) for the stereo thin-structure holes.
         self.geom_thin_radius = np.full(m.ngeom, np.nan)
         for g in range(m.ngeom):
@@ -375,7 +376,8 @@ class Scene:
         mujoco.mj_resetData(self.model, self.data)
         self.set_arm_q(np.array(cfg.arm.survey_q_rad))
         self.wind = WindField(cfg.wind, seed=self.episode_seed)
-        self._wind_u, self._wind_next_t = None, 0.0
+        self._wind_u: np.ndarray | None = None
+        self._wind_next_t = 0.0
         self.substeps_taken = 0  # substeps of the split (impact) steps since the reset
         self.noise = D435DepthNoise(cfg.camera, self.intrinsics,
                                     np.random.default_rng(np.random.SeedSequence([self.episode_seed, 0xD435])))

@@ -12,7 +12,7 @@ import numpy as np
 
 def _noise(rng: np.random.Generator, shape: tuple[int, int], sigma_px: float) -> np.ndarray:
     """Gaussian-blurred white noise normalised to zero mean and unit std."""
-    n = rng.standard_normal(shape).astype(np.float32)
+    n: np.ndarray = rng.standard_normal(shape).astype(np.float32)
     if sigma_px > 0:
         n = cv2.GaussianBlur(n, (0, 0), sigma_px, borderType=cv2.BORDER_REFLECT)
     return (n - n.mean()) / (n.std() + 1e-9)

@@ -202,7 +202,7 @@ def _shoot(rng: np.random.Generator, cfg: TreeConfig, sid: int, base: np.ndarray
                                curl_m=L * rng.uniform(0.04, 0.12), fold_rad=folds[k], young=True))
     return ShootSpec(id=sid, base=base, R=R, stem_radius_m=cfg.shoot_stem_radius_m, h_pick_m=h_pick,
                      h_node_m=(h3, h2, h1), h_bud_base_m=h_bud, bud_length_m=bud_len,
-                     bud_radius_m=rng.uniform(0.0030, 0.0038), leaves=tuple(leaves))
+                     bud_radius_m=rng.uniform(0.0030, 0.0038), leaves=(leaves[0], leaves[1], leaves[2]))
 
 
 def _canopy_radius(cfg: TreeConfig, z: float) -> float:
@@ -254,14 +254,14 @@ def generate_layout(cfg: TreeConfig) -> TreeLayout:
     n = cfg.n_scaffolds
     scaffold_az = facing + np.linspace(-half_sector, half_sector, n) * (0.8 if n > 1 else 0.0)
     scaffold_az = scaffold_az + rng.normal(0, 0.1, n)
-    scaffold_ends = []
+    ends = []
     for az in scaffold_az:
         r = 0.40 * cfg.canopy_radius_m
         end = trunk_top + np.array([r * math.cos(az), r * math.sin(az), 0.0])
         end[2] = lo + rng.uniform(0.05, 0.35) * (hi - lo)
         rigid.append(RigidBranch(trunk_top, end, 0.55 * cfg.trunk_radius_m))
-        scaffold_ends.append(end)
-    scaffold_ends = np.array(scaffold_ends)
+        ends.append(end)
+    scaffold_ends = np.array(ends)
 
     # Twig tips: stratified over height and azimuth, kept apart by min_shoot_spacing_m.
     tips: list[np.ndarray] = []
@@ -320,9 +320,13 @@ def place_layout(layout: TreeLayout, offset_m: np.ndarray, first_shoot_id: int) 
     def leaf(lf: LeafSpec) -> LeafSpec:
         return replace(lf, node=lf.node + o)
 
+    def shoot_leaves(s: ShootSpec) -> tuple[LeafSpec, LeafSpec, LeafSpec]:
+        a, b, c = s.leaves
+        return leaf(a), leaf(b), leaf(c)
+
     twigs = tuple(replace(tw, points=tw.points + o, leaves=tuple((seg, leaf(lf)) for seg, lf in tw.leaves),
                           shoot=replace(tw.shoot, id=tw.shoot.id + first_shoot_id, base=tw.shoot.base + o,
-                                        leaves=tuple(leaf(lf) for lf in tw.shoot.leaves)))
+                                        leaves=shoot_leaves(tw.shoot)))
                   for tw in layout.twigs)
     return replace(layout, rigid=tuple(replace(b, p0=b.p0 + o, p1=b.p1 + o) for b in layout.rigid), twigs=twigs,
                    static_leaves=tuple(leaf(lf) for lf in layout.static_leaves))

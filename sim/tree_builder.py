@@ -21,7 +21,7 @@ import scipy.linalg
 from sim import beam
 from sim.keypoints import KEYPOINT_NAMES
 from sim.leaf_mesh import make_leaf
-from sim.tree import LeafSpec, ShootSpec, TreeLayout, frame_from_z
+from sim.tree import LeafSpec, ShootSpec, TreeConfig, TreeLayout, frame_from_z
 
 TREE_CONTYPE = 1  # tree geoms collide with the arm only (see sim.arm)
 TREE_CONAFFINITY = 0
@@ -72,9 +72,19 @@ class _Builder:
 
     def __init__(self, spec: mujoco.MjSpec, layout: TreeLayout | None, materials: dict[str, list[str]],
                  prefix: str = "") -> None:
-        self.spec, self.layout, self.mat, self.prefix = spec, layout, materials, prefix
-        self.cfg = layout.config if layout is not None else None
+        self.spec, self._layout, self.mat, self.prefix = spec, layout, materials, prefix
         self.handles = TreeHandles(shoots=[], drag=[], joints=[], tree_geoms=[])
+
+    @property
+    def layout(self) -> TreeLayout:
+        """The tree being built (`add_cantilever`'s bare chains are built without one)."""
+        if self._layout is None:
+            raise ValueError("this builder has no tree layout: it builds bare chains only (add_cantilever)")
+        return self._layout
+
+    @property
+    def cfg(self) -> TreeConfig:
+        return self.layout.config
 
     def geom(self, body, name: str, **kw):
         g = body.add_geom(name=name, contype=TREE_CONTYPE, conaffinity=TREE_CONAFFINITY, group=0, **kw)
@@ -292,8 +302,8 @@ def finalize_tree(spec: mujoco.MjSpec, handles: TreeHandles, damping_ratio: floa
             joint.damping = [float(c_dof), 0.0, 0.0]
         modes.append(ChainModes(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, root), omega,
                                 damping_ratio * omega / omega1))
-    for name, k in handles.joints:
+    for name, k_joint in handles.joints:
         jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
         # qfrc_bias at rest is the gravity torque; a spring k*(q0 - q_ref) must cancel it at q = 0.
-        spec.joint(name).springref = float(d.qfrc_bias[m.jnt_dofadr[jid]]) / k
+        spec.joint(name).springref = float(d.qfrc_bias[m.jnt_dofadr[jid]]) / k_joint
     return modes
