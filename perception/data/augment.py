@@ -96,7 +96,7 @@ class AugmentConfig(Checked):
     def disabled(cls, **overrides: float) -> AugmentConfig:
         """A config with every probability 0, then `overrides` (e.g. rain_probability=1.0)."""
         zero = {f.name: 0.0 for f in dataclasses.fields(cls) if f.name.endswith("_probability")}
-        return cls(**{**zero, **overrides})
+        return cls(**{**zero, **overrides})  # type: ignore[arg-type]  # every field named is a float
 
     @property
     def box_filter(self) -> BoxFilter:
@@ -127,7 +127,7 @@ def parse_overrides(items: Sequence[str]) -> dict[str, float | int]:
         except argparse.ArgumentTypeError:
             raise ConfigError(f"augment.{name}", text, f"must be {check.describe()}") from None
         out[name] = check.check(f"augment.{name}", value)
-    AugmentConfig(**out)  # the cross-field rules (min <= max)
+    AugmentConfig(**out)  # type: ignore[arg-type]  # the cross-field rules (min <= max); values checked above
     return out
 
 
@@ -135,11 +135,11 @@ def _mosaic(sample: Sample, others: Sequence[Sample], c: AugmentConfig, rng: np.
             out_wh: tuple[int, int]) -> Sample:
     """Mosaic on a canvas mosaic_canvas_scale x out_wh, with three samples drawn from `others` (or the sample itself)."""
     pool = list(others) if others else [sample]
-    picks = tuple(pool[int(i)] for i in rng.integers(0, len(pool), size=3))
+    a, b, d = (pool[int(i)] for i in rng.integers(0, len(pool), size=3))
     w, h = round(c.mosaic_canvas_scale * out_wh[0]), round(c.mosaic_canvas_scale * out_wh[1])
     cx = int(rng.integers(w // 4, max(3 * w // 4, w // 4 + 1)))
     cy = int(rng.integers(h // 4, max(3 * h // 4, h // 4 + 1)))
-    return mosaic_samples((sample, *picks), cx, cy, c.box_filter, (w, h))
+    return mosaic_samples((sample, a, b, d), cx, cy, c.box_filter, (w, h))
 
 
 def _affine(sample: Sample, c: AugmentConfig, rng: np.random.Generator, out_wh: tuple[int, int]) -> Sample:

@@ -54,7 +54,8 @@ def coco_annotation(inst: Instance, annotation_id: int, image_id: int) -> dict:
 
 def coco_document(images: list[tuple[str, int, int, tuple[Instance, ...]]]) -> dict:
     """A COCO keypoints document from (file_name, width, height, instances) per image, ids from 1."""
-    doc_images, annotations = [], []
+    doc_images: list[dict] = []
+    annotations: list[dict] = []
     for image_id, (file_name, width, height, instances) in enumerate(images, start=1):
         doc_images.append({"id": image_id, "file_name": file_name, "width": width, "height": height})
         for inst in instances:

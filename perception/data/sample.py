@@ -15,7 +15,7 @@ VISIBILITY_VALUES = (0, 1, 2)
 def _frozen_array(value: object, shape: tuple[int, ...], dtype: type, what: str) -> np.ndarray:
     """A read-only copy of `value` with the given shape, or DatasetError naming `what`."""
     try:
-        array = np.array(value, dtype=dtype)
+        array: np.ndarray = np.array(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
         raise DatasetError(f"{what}={value!r}: not numeric ({exc})") from None
     if array.shape != shape:

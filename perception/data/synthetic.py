@@ -13,7 +13,7 @@ from perception.keypoints import NUM_KEYPOINTS
 MARK_LEVELS = (0, 85, 170, 255)
 # Every RGB combination of the levels except the greys, so no mark resembles the background or border.
 PALETTE: tuple[tuple[int, int, int], ...] = tuple(
-    c for c in itertools.product(MARK_LEVELS, repeat=3) if len(set(c)) > 1
+    (r, g, b) for r, g, b in itertools.product(MARK_LEVELS, repeat=3) if len({r, g, b}) > 1
 )
 BACKGROUND_LEVEL = 40
 

@@ -212,4 +212,5 @@ def write_dataset(
     with DatasetWriter(out_dir, imgsz, splits, image_format=image_format, overwrite=overwrite) as writer:
         for sample in samples:
             writer.add(sample)
+    assert writer.summary is not None  # close() (the with block's exit) wrote it
     return writer.summary

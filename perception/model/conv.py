@@ -54,17 +54,21 @@ def fold_bn(w: torch.Tensor, b: torch.Tensor | None, bn: nn.Module) -> tuple[tor
     b = b.detach() if b is not None else torch.zeros(w.shape[0], dtype=w.dtype, device=w.device)
     if not isinstance(bn, nn.BatchNorm2d):
         return w, b
+    assert bn.running_var is not None and bn.running_mean is not None, "fold_bn needs running statistics"
     scale = bn.weight.detach() / torch.sqrt(bn.running_var + bn.eps)  # (c2,)
     return w * scale.view(-1, 1, 1, 1), bn.bias.detach() + (b - bn.running_mean) * scale
 
 
 def fuse_conv_bn(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
     """A new Conv2d with bias that computes bn(conv(x)) with bn's running statistics."""
+    pair = lambda v: (int(v[0]), int(v[1]))  # noqa: E731  (Conv2d's attributes are typed tuple[int, ...])
+    padding = conv.padding if isinstance(conv.padding, str) else pair(conv.padding)
     fused = nn.Conv2d(
-        conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
-        dilation=conv.dilation, groups=conv.groups, bias=True,
+        conv.in_channels, conv.out_channels, pair(conv.kernel_size), pair(conv.stride), padding,
+        dilation=pair(conv.dilation), groups=conv.groups, bias=True,
     ).to(conv.weight.device)
     w, b = fold_bn(conv.weight, conv.bias, bn)
+    assert fused.bias is not None
     fused.weight.data.copy_(w)
     fused.bias.data.copy_(b)
     fused.requires_grad_(False)
@@ -75,6 +79,7 @@ def fuse_model(model: nn.Module) -> nn.Module:
     """Fold every module that has a fuse() (Conv, DWConv, RepVGG) in place; returns model in eval mode."""
     model.eval()
     for m in list(model.modules()):  # pre-order: a RepVGG folds its own branches before they are visited
-        if m is not model and hasattr(m, "fuse"):
-            m.fuse()
+        fuse = getattr(m, "fuse", None) if m is not model else None
+        if callable(fuse):
+            fuse()
     return model

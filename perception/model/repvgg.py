@@ -24,6 +24,7 @@ class RepVGG(nn.Module):
         """(bs, c1, h, w) -> (bs, c2, h, w)."""
         if self.fused is not None:
             return self.act(self.fused(x))
+        assert self.conv3 is not None and self.conv1 is not None  # unfused: both branches are there
         y = self.conv3(x) + self.conv1(x)
         if self.bn is not None:
             y = y + self.bn(x)
@@ -33,6 +34,7 @@ class RepVGG(nn.Module):
         """Re-parameterise the branches into a single 3x3 conv with bias (eval-mode equivalent)."""
         if self.fused is not None:
             return
+        assert self.conv3 is not None and self.conv1 is not None
         w3, b3 = fold_bn(self.conv3.conv.weight, self.conv3.conv.bias, self.conv3.bn)  # (c2, c1, 3, 3)
         w1, b1 = fold_bn(self.conv1.conv.weight, self.conv1.conv.bias, self.conv1.bn)  # (c2, c1, 1, 1)
         w, b = w3 + F.pad(w1, [1, 1, 1, 1]), b3 + b1
@@ -42,9 +44,11 @@ class RepVGG(nn.Module):
             eye[idx, idx, 1, 1] = 1.0  # the identity map as a 3x3 kernel
             wi, bi = fold_bn(eye, None, self.bn)
             w, b = w + wi, b + bi
-        self.fused = nn.Conv2d(w.shape[1], w.shape[0], 3, 1, 1, bias=True).to(w.device).requires_grad_(False)
-        self.fused.weight.data.copy_(w)
-        self.fused.bias.data.copy_(b)
+        fused = nn.Conv2d(w.shape[1], w.shape[0], 3, 1, 1, bias=True).to(w.device).requires_grad_(False)
+        assert fused.bias is not None
+        fused.weight.data.copy_(w)
+        fused.bias.data.copy_(b)
+        self.fused = fused
         self.conv3 = self.conv1 = self.bn = None
 
 

@@ -49,17 +49,17 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
     t = np.trace(R)
     if t > 0:
         s = 2.0 * np.sqrt(1.0 + t)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+        qs = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
     else:
         i = int(np.argmax(np.diag(R)))
         j, k = (i + 1) % 3, (i + 2) % 3
         s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
-        q = [0.0] * 4
-        q[0] = (R[k, j] - R[j, k]) / s
-        q[1 + i] = 0.25 * s
-        q[1 + j] = (R[j, i] + R[i, j]) / s
-        q[1 + k] = (R[k, i] + R[i, k]) / s
-    q = np.array(q)
+        qs = [0.0] * 4
+        qs[0] = (R[k, j] - R[j, k]) / s
+        qs[1 + i] = 0.25 * s
+        qs[1 + j] = (R[j, i] + R[i, j]) / s
+        qs[1 + k] = (R[k, i] + R[i, k]) / s
+    q = np.array(qs)
     return q * (1 if q[0] >= 0 else -1) / np.linalg.norm(q)
 
 
@@ -210,6 +210,6 @@ class BagSource:
             return self.T_world_camera
         tr = before[-1]
         T = np.eye(4)
-        T[:3, :3] = matrix_from_quat([tr.rotation.w, tr.rotation.x, tr.rotation.y, tr.rotation.z])
+        T[:3, :3] = matrix_from_quat(np.array([tr.rotation.w, tr.rotation.x, tr.rotation.y, tr.rotation.z]))
         T[:3, 3] = [tr.translation.x, tr.translation.y, tr.translation.z]
         return T

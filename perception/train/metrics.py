@@ -162,7 +162,8 @@ class PoseStats:
         score of maximum (smoothed) F1 for each, `conf_f1(B)` / `conf_f1(K)`: the threshold at which P and R are
         reported, and a calibrated score threshold for a consumer whose misses and false alarms cost alike."""
         target = np.concatenate(self.target_cls) if self.target_cls else np.zeros(0)
-        out = {"labels": int(len(target)), "detections": int(sum(len(c) for c in self.conf))}
+        out: dict[str, float | int | None] = {"labels": int(len(target)),
+                                              "detections": int(sum(len(c) for c in self.conf))}
         if not self.conf or len(target) == 0:
             return {**{k: 0.0 for k in METRIC_KEYS}, **out, "conf_f1(B)": None, "conf_f1(K)": None}
         conf, cls = np.concatenate(self.conf), np.concatenate(self.pred_cls)
@@ -191,7 +192,8 @@ def greedy_pairs(iou: np.ndarray, threshold: float) -> list[tuple[int, int]]:
     for k in order:
         g, d = int(rows[k]), int(cols[k])
         if g not in used_l and d not in used_d:
-            used_l.add(g), used_d.add(d)
+            used_l.add(g)
+            used_d.add(d)
             pairs.append((g, d))
     return pairs
 
