@@ -196,12 +196,12 @@ def camera_to_world(T_world_camera: np.ndarray, points: np.ndarray) -> np.ndarra
 
 
 def reproject(intrinsics: Intrinsics, T_world_from: np.ndarray, T_world_to: np.ndarray, uv: np.ndarray,
-              depth_m: np.ndarray) -> np.ndarray:
+              depth_m: np.ndarray | float) -> np.ndarray:
     """Pixels (..., 2) of points at planar depths (...) in the camera at pose T_world_from, as the same camera sees
     them from pose T_world_to (the image motion of a still scene under the camera's own move); NaN behind it."""
     T0, T1 = np.asarray(T_world_from, float), np.asarray(T_world_to, float)
     for name, T in (("T_world_from", T0), ("T_world_to", T1)):
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise GeometryError(name, f"shape {T.shape}", "must be a finite 4x4 homogeneous transform")
-    world = camera_to_world(T0, deproject(intrinsics, uv, depth_m))
+    world = camera_to_world(T0, deproject(intrinsics, uv, np.asarray(depth_m, float)))
     return project(intrinsics, (world - T1[:3, 3]) @ T1[:3, :3])

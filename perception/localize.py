@@ -297,6 +297,6 @@ def localize_window(recording: Recording, end: int, config: LocalizeConfig = Loc
     try:
         fused = estimate(obs, config, camera, rs_filter)
     finally:
-        if own_filter:
+        if own_filter and rs_filter is not None:
             rs_filter.close()
     return evaluate(obs, fused.world)

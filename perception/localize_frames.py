@@ -39,7 +39,7 @@ def camera_model(frames: Sequence[RGBDFrame], camera: dict | None = None) -> Cam
     if camera is not None:
         return CameraModel.from_json(camera)
     dt = np.diff([f.t_s for f in frames])
-    fps = 1.0 / float(np.median(dt)) if dt.size and np.median(dt) > 0 else CameraModel.__dataclass_fields__["fps"].default
+    fps = 1.0 / float(np.median(dt)) if dt.size and np.median(dt) > 0 else CameraModel.fps
     return CameraModel(frames[-1].intrinsics, frames[-1].depth_units_m, fps=fps)
 
 
@@ -80,7 +80,7 @@ def score_against_truth(result: FrameWindowResult, truth_world_m: np.ndarray, ma
     """Errors of a window's shoots against the true keypoints (G, 8, 3) at its last frame: each fused shoot
     is matched to the true shoot whose pick point is nearest (within match_m), unmatched ones are misses."""
     est = result.fused.world  # (S, 8, 3)
-    rows = []
+    rows: list[dict[str, object] | None] = []
     for s in range(est.shape[0]):
         d = np.linalg.norm(truth_world_m[:, PICK_INDEX] - est[s, PICK_INDEX], axis=1) if len(truth_world_m) else []
         g = int(np.nanargmin(d)) if len(d) and np.isfinite(d).any() else -1

@@ -477,7 +477,7 @@ def fuse_window(uv_px: np.ndarray, consistent: np.ndarray, samples_m: np.ndarray
     s, k, n = uv.shape[:3]
     finite_uv = np.isfinite(uv).all(axis=-1)
     samples = np.where(finite_uv, samples_m, np.nan)
-    has_depth = np.isfinite(samples).any(axis=-1)
+    has_depth = np.asarray(np.isfinite(samples).any(axis=-1))
     radius = stem_radius_per_keypoint(k, config)
     R_wc, t_wc = T[:, :3, :3], T[:, :3, 3]
     if config.rule == KALMAN_RULE:
@@ -708,5 +708,5 @@ def frame_keypoints(frames_rgb, keypoints0_px: np.ndarray, config: LocalizeConfi
     pixels into frame t, see :func:`perception.tracking.follow`) or LK-tracked (``"track"``)."""
     if config.keypoints == "track":
         return track(list(frames_rgb), keypoints0_px, config.tracker)
-    dets = [[]] + [[d.keypoints_px for d in detect_frame(t)] for t in range(1, len(frames_rgb))]
+    dets: list[list[np.ndarray]] = [[]] + [[d.keypoints_px for d in detect_frame(t)] for t in range(1, len(frames_rgb))]
     return follow(list(frames_rgb), keypoints0_px, dets, config.tracker, predict_px)[0]

@@ -216,7 +216,10 @@ def run_sweep(recordings: Sequence[Recording], config: SweepConfig = SweepConfig
     est = np.full((C, n_inst, NUM_KEYPOINTS, 3), np.nan)
     err_mean = np.full((C, n_inst, NUM_KEYPOINTS), np.nan)
     rejected = {}
-    cat = lambda xs: np.concatenate(xs) if xs else np.zeros((0,))  # noqa: E731
+
+    def cat(xs: list) -> np.ndarray:
+        return np.concatenate(xs) if xs else np.zeros((0,))
+
     truth = cat([o.window.keypoints_world[-1][_keep_scored(o)] for _, _, obs in groups for o in obs])
     T_last = cat([np.repeat(o.window.T_world_camera[-1][None], len(_keep_scored(o)), 0)
                   for _, _, obs in groups for o in obs])

@@ -279,7 +279,7 @@ def lk_step(gray0: np.ndarray, gray1: np.ndarray, points_px: np.ndarray,
             config: TrackerConfig = TrackerConfig(), guess_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One pyramidal LK step of points (P, 2) from gray0 to gray1, checked by tracking back: (moved, ok).
     ``guess_px`` (P, 2), where finite, is where the search in gray1 starts (else at the points themselves)."""
-    lk = dict(winSize=(config.win_size_px, config.win_size_px), maxLevel=config.max_level,
+    lk: dict[str, Any] = dict(winSize=(config.win_size_px, config.win_size_px), maxLevel=config.max_level,
               criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, config.lk_max_iter, config.lk_eps_px))
     p0 = np.asarray(points_px, float).astype(np.float32).reshape(-1, 1, 2)
     if guess_px is None:

@@ -27,8 +27,8 @@ ALIASES = {"ecs-tea": f"{BASELINE}+B+C+D", "yolo11n-pose+A": BASELINE}
 class PoseModel(nn.Module):
     """backbone -> neck -> PoseHead; training mode returns RawPreds, eval mode decoded (bs, A, 4 + nc + 3K)."""
 
-    def __init__(self, backbone: nn.Module, neck: nn.Module, nc: int = 1, kpt_shape: tuple[int, int] = (NUM_KEYPOINTS, 3),
-                 name: str = "") -> None:
+    def __init__(self, backbone: YOLO11Backbone | EfficientNetV2, neck: PAN | CSFF, nc: int = 1,
+                 kpt_shape: tuple[int, int] = (NUM_KEYPOINTS, 3), name: str = "") -> None:
         super().__init__()
         self.name = name
         self.backbone = backbone
@@ -46,7 +46,8 @@ class PoseModel(nn.Module):
 
     def fuse(self) -> PoseModel:
         """Fold BN into Conv/DWConv and RepVGG into one conv, in place (Ultralytics rules); leaves eval mode."""
-        return fuse_model(self)
+        fuse_model(self)
+        return self
 
 
 def parse_name(name: str) -> frozenset[str]:
@@ -69,7 +70,7 @@ def canonical_name(name: str) -> str:
 def build_model(name: str = "ecs-tea", nc: int = 1, kpt_shape: tuple[int, int] = (NUM_KEYPOINTS, 3)) -> PoseModel:
     """A freshly initialised, unfused model; see ABLATION_NAMES and docs/model.md."""
     switches = parse_name(name)
-    backbone: nn.Module = EfficientNetV2() if "B" in switches else YOLO11Backbone()
+    backbone: YOLO11Backbone | EfficientNetV2 = EfficientNetV2() if "B" in switches else YOLO11Backbone()
     attn = SCSA if "D" in switches else no_attn
-    neck: nn.Module = (CSFF if "C" in switches else PAN)(backbone.out_channels, attn=attn)
+    neck: PAN | CSFF = (CSFF if "C" in switches else PAN)(backbone.out_channels, attn=attn)
     return PoseModel(backbone, neck, nc, kpt_shape, canonical_name(name))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import torch
 from torch import nn
@@ -86,8 +86,9 @@ class PoseHead(nn.Module):
     def bias_init(self) -> None:
         """Box bias 1.0; class bias log(5 / nc / (640 / s)^2), about 5 objects per 640 image a priori."""
         for box, cls, s in zip(self.box, self.cls, self.strides):
-            box[-1].bias.data[:] = 1.0
-            cls[-1].bias.data[:] = math.log(5 / self.nc / (640 / s) ** 2)
+            box_out, cls_out = cast(nn.Sequential, box)[-1], cast(nn.Sequential, cls)[-1]  # their last 1x1 convs
+            nn.init.constant_(cast(torch.Tensor, box_out.bias), 1.0)
+            nn.init.constant_(cast(torch.Tensor, cls_out.bias), math.log(5 / self.nc / (640 / s) ** 2))
 
     def forward(self, feats: list[torch.Tensor]) -> RawPreds:
         """Three maps (bs, c_i, H/s, W/s) -> RawPreds with A = sum(H/s * W/s) anchors."""

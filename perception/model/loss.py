@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
-from torch import nn
 
 from perception.model.assigner import TaskAlignedAssigner
 from perception.model.boxes import bbox2dist, bbox_ciou
 from perception.model.decode import decode_boxes, keypoints_grid
 from perception.model.head import RawPreds
+
+if TYPE_CHECKING:
+    from perception.model.build import PoseModel
 
 LOSS_NAMES = ("box", "pose", "kobj", "cls", "dfl")
 SMALL_BOX_PX = 16.0  # candidate anchors of GT sides under this come from the side widened to it (the reference's rule)
@@ -66,7 +69,7 @@ class Loss:
     then K keypoints x y v in input pixels (v = 0 for unlabelled or invisible, anything else visible).
     """
 
-    def __init__(self, model: nn.Module, gains: LossGains = LossGains(), topk: int = 10,
+    def __init__(self, model: PoseModel, gains: LossGains = LossGains(), topk: int = 10,
                  min_box_px: float = SMALL_BOX_PX) -> None:
         """`min_box_px`: the assigner's small-box rule (0 turns it off)."""
         head = model.head

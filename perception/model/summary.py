@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
+
+if TYPE_CHECKING:
+    from perception.model.build import PoseModel
 
 
 def count_params(model: nn.Module) -> int:
@@ -72,7 +76,7 @@ class Layer:
     output: str
 
 
-def layer_table(model: nn.Module, imgsz: int = 640) -> list[Layer]:
+def layer_table(model: PoseModel, imgsz: int = 640) -> list[Layer]:
     """The children of model.backbone and model.neck, then model.head, in call order with params and output shapes."""
     parts = [(f"{part}.{n}", m) for part in ("backbone", "neck") for n, m in getattr(model, part).named_children()]
     parts = [(n, m) for n, m in parts if not isinstance(m, nn.Identity)] + [("head", model.head)]

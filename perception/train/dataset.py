@@ -171,6 +171,8 @@ class PoseDataset:
         """(letterboxed RGB, targets (n, 29), Meta) of one cached sample, augmented when `augment`."""
         s = self.samples[index]
         if augment is not None:
+            if rng is None:
+                raise ValueError("augmenting a training sample needs an rng (the epoch's stream)")
             out_wh = (self.shape[1], self.shape[0]) if self.square else None
             s = augment_sample(s, augment, rng, self.samples, out_wh)
         image, lb = letterbox(s.image, self.shape, scaleup=False)

@@ -216,9 +216,9 @@ def evaluate_crops(net: RefinerNet, cs: CropSet, config: RefineTrainConfig, batc
     errors, masks = [], []
     for s in range(0, len(cs), batch):
         index = np.arange(s, min(s + batch, len(cs)))
-        crops, wide, tgt, mask = batch_crops(cs, index, shift[index], config)
+        crops, wide, tgt, valid = batch_crops(cs, index, shift[index], config)
         errors.append(torch.linalg.vector_norm(net(crops, wide) - tgt, dim=-1).numpy())
-        masks.append(mask.numpy())
+        masks.append(valid.numpy())
     net.train(was)
     err, mask = np.concatenate(errors), np.concatenate(masks)
     out = {}
@@ -249,7 +249,8 @@ def train_refiner(config: RefineTrainConfig, progress: bool = True) -> dict:
         print(f"refiner: {len(train_set)} training crops, {len(val_set)} val crops ({time.perf_counter() - t0:.0f} s)")
     torch.manual_seed(c.seed)
     rcfg = c.refiner_config()
-    net = RefinerNet(len(rcfg.keypoints), rcfg.width, rcfg.context).to(memory_format=fmt).train()
+    # Module.to takes memory_format at run time; its stubs omit it
+    net = RefinerNet(len(rcfg.keypoints), rcfg.width, rcfg.context).to(memory_format=fmt).train()  # type: ignore[call-overload]
     opt = torch.optim.AdamW(net.parameters(), lr=c.lr0, weight_decay=1e-4)
     steps = c.epochs * math.ceil(len(train_set) / c.batch)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * i / steps)))

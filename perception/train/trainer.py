@@ -264,7 +264,8 @@ class Trainer:
         self.model = build_model(c.model)
         if c.init and ckpt is None:
             init_from(self.model, c.model, c.init)
-        self.model = self.model.to(self.device, memory_format=self.memory_format).train()
+        # Module.to takes memory_format at run time; its stubs omit it
+        self.model = self.model.to(self.device, memory_format=self.memory_format).train()  # type: ignore[call-overload]
         aug = AugmentConfig(**c.augment)
         self.aug, self.aug_last = aug, dataclasses.replace(aug, mosaic_probability=0.0)
         self.train_set = PoseDataset(c.data, "train", c.imgsz, augment=aug, limit=c.limit, square=c.square)
@@ -316,10 +317,11 @@ class Trainer:
     def _train_batches(self, batches: Iterator, epoch: int, progress: bool) -> np.ndarray:
         """The optimiser steps of one epoch over `batches`; returns the mean of the five loss items."""
         c = self.config
+        bar = None
         if progress:
             from tqdm import tqdm
 
-            batches = tqdm(batches, total=self.nb, desc=f"epoch {epoch + 1}/{c.epochs}", unit="batch", leave=False)
+            batches = bar = tqdm(batches, total=self.nb, desc=f"epoch {epoch + 1}/{c.epochs}", unit="batch", leave=False)
         self.model.train()
         mean = np.zeros(len(LOSS_NAMES))
         last_step = -1
@@ -335,8 +337,8 @@ class Trainer:
                 self.optimizer_step()
                 last_step = ni
             mean = (mean * i + items.cpu().numpy()) / (i + 1)
-            if progress:
-                batches.set_postfix({n: f"{v:.3f}" for n, v in zip(LOSS_NAMES, mean)})
+            if bar is not None:
+                bar.set_postfix({n: f"{v:.3f}" for n, v in zip(LOSS_NAMES, mean)})
         return mean
 
     def optimizer_step(self) -> None:
