@@ -35,14 +35,14 @@ def version() -> str:
 def command_summaries() -> dict[str, str]:
     """{command: one-line help} read from each command module's `add_parser(NAME, help=...)` without importing it
     (the modules import their config classes, and through them torch and MuJoCo: seconds for `teasim --help`)."""
-    out = {}
+    out: dict[str, str] = {}
     for info in pkgutil.iter_modules(commands.__path__):
         source = Path(commands.__path__[0], f"{info.name}.py").read_text(encoding="utf-8")
         for node in ast.walk(ast.parse(source)):
             if isinstance(node, ast.Call) and getattr(node.func, "attr", None) == "add_parser" and node.args \
                     and isinstance(node.args[0], ast.Constant) and node.args[0].value == info.name:
                 help_kw = next((k.value for k in node.keywords if k.arg == "help"), None)
-                out[info.name] = help_kw.value if isinstance(help_kw, ast.Constant) else ""
+                out[info.name] = str(help_kw.value) if isinstance(help_kw, ast.Constant) else ""
     return out
 
 

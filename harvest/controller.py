@@ -417,10 +417,16 @@ class ArmController:
         n = max(1, int(math.ceil(max(cfg.min_move_s, 1.875 * float(np.linalg.norm(target - p0)) / speed)
                                  * cfg.control_hz)))
         n_hold = int(round((hold_max_s if sensor is None else sensor.wait_s) * cfg.control_hz))
-        beams = sensor is not None and bool(sensor.tip_range_m)
-        seen = (lambda: sensor.stem_in_mouth(sc.beam_ranges_m())) if beams else None
-        seen_moving = (lambda: sensor.stem_in_mouth(sc.beam_ranges_m(), past_middle=sensor.armed_past_middle)) if (
-            beams) else None
+        beams = sensor if sensor is not None and sensor.tip_range_m else None  # the sensor whose beams are read
+        seen = seen_moving = None
+        if beams is not None:
+            b = beams
+
+            def seen() -> bool:  # the stem in the mouth (the wait at the path's end)
+                return b.stem_in_mouth(sc.beam_ranges_m())
+
+            def seen_moving() -> bool:  # ... with the cutter still moving in along its path
+                return b.stem_in_mouth(sc.beam_ranges_m(), past_middle=b.armed_past_middle)
         q = self.q_cmd.copy()
         stopped = armed = False
         shift = np.zeros(3)  # the sensor's steering of the goal (world frame)
@@ -434,21 +440,22 @@ class ArmController:
                 q = self._limited(q_prev, self.ik.iterate(q, approach_point(p0, target + shift, axis,
                                                                             min_jerk(min(k, n) / n)), axis,
                                                           self.ik.cutter_site, cfg.ik_iters_per_tick, up=up))
-            if seen and not armed and (k > n or float(np.linalg.norm(self.cutter_pos() - target - shift))
-                                       <= sensor.armed_m):
+            if beams is not None and not armed and (k > n or float(np.linalg.norm(self.cutter_pos() - target - shift))
+                                                    <= beams.armed_m):
                 armed = True
                 sc.enable_beams(True)  # from the wait on (or nearer than armed_m): a step reads its start's rays
             until = (seen if k > n else seen_moving) if armed else None
             stopped = self.tick(q, (q - q_prev) * cfg.control_hz, until=until)
             if stopped:
                 break
-            to = sensor.steer(sc.beam_ranges_m()) if seen and k > n and sensor.steer_gain > 0 else None
-            if to is not None:  # move the goal towards the stem the beams see beside or before the blades
+            to = beams.steer(sc.beam_ranges_m()) if beams is not None and k > n and beams.steer_gain > 0 else None
+            if beams is not None and to is not None:
+                # move the goal towards the stem the beams see beside or before the blades
                 R = sc.data.site_xmat[sc.cutter_site].reshape(3, 3)
-                shift = shift + sensor.steer_gain * (to[0] * R[:, 0] + to[1] * R[:, 2])
+                shift = shift + beams.steer_gain * (to[0] * R[:, 0] + to[1] * R[:, 2])
                 norm = float(np.linalg.norm(shift))
-                if norm > sensor.steer_max_m:
-                    shift *= sensor.steer_max_m / norm
+                if norm > beams.steer_max_m:
+                    shift *= beams.steer_max_m / norm
         if sensor is None:
             return (n + n_hold) / cfg.control_hz
         sc.enable_beams(False)

@@ -25,9 +25,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -44,6 +45,9 @@ from perception.checks import (
     spec,
 )
 from sim.scene import Frame, Scene, SceneConfig
+
+if TYPE_CHECKING:
+    from perception.data.sample import Sample
 
 OCCLUDER_GEOM = "occluder_geom"
 PARKED = np.array([0.0, 0.0, -5.0])
@@ -92,7 +96,7 @@ class View:
 
     index: int
     tree_seed: int
-    sample: object  # perception.data.sample.Sample
+    sample: Sample
     frame: Frame
     params: dict
     render_s: float  # scene building, physics and rendering
@@ -236,7 +240,7 @@ def add_fog(rgb: np.ndarray, depth_m: np.ndarray, visibility_m: float, airlight:
 
 def labelled_shoots(frame: Frame, min_box_side_px: float = MIN_BOX_SIDE_PX) -> list[int]:
     """Indices of the shoots a frame labels: a box of min_box_side_px or more and a keypoint with v > 0."""
-    truth = frame.truth
+    truth = frame.scored_truth()
     out = []
     for s in range(len(truth.ids)):
         box, vis = truth.bbox_px[s], truth.visibility[s]
@@ -251,7 +255,7 @@ def frame_instances(frame: Frame, min_box_side_px: float = MIN_BOX_SIDE_PX) -> t
     """One perception.data Instance per labelled shoot (labelled_shoots order); area_px = its rendered pixels."""
     from perception.data.sample import Instance
 
-    truth = frame.truth
+    truth = frame.scored_truth()
     areas = np.bincount(frame.seg_shoot[frame.seg_shoot >= 0].ravel(), minlength=len(truth.ids))
     out = []
     for s in labelled_shoots(frame, min_box_side_px):
@@ -276,6 +280,7 @@ def render_views(config: RenderConfig) -> Iterator[View]:
                     scene.close()
                 scene = Scene(scene_config(config, tree_index))
                 rand = _Randomiser(scene, config)
+            assert scene is not None and rand is not None  # the first index starts a tree
             rng = np.random.default_rng(np.random.SeedSequence([config.seed, index, 0x1EA]))
             scene.advance(float(rng.uniform(*config.wind_advance_s)))
             params = rand.camera(rng)
@@ -311,7 +316,7 @@ def render_dataset(config: RenderConfig, out_dir: str | Path, splits=None, imgsz
 
     splits = splits or SplitConfig(seed=config.seed)
     render_s = label_s = write_s = 0.0
-    views = render_views(config)
+    views: Iterable[View] = render_views(config)
     if progress:
         from tqdm import tqdm
 
@@ -325,6 +330,7 @@ def render_dataset(config: RenderConfig, out_dir: str | Path, splits=None, imgsz
             label_s += view.label_s
         for name, text in (extra_files or {}).items():
             writer.add_file(name, text)
+    assert writer.summary is not None  # close() (the with block's exit) wrote it
     summary = dict(writer.summary)
     summary["timing_s"] = {"render": round(render_s, 3), "label": round(label_s, 3), "write": round(write_s, 3)}
     return summary

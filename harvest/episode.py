@@ -34,6 +34,7 @@ import dataclasses
 import enum
 import math
 from collections.abc import Callable, Mapping
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -302,7 +303,7 @@ class Episode:
             if m.geom_contype[g] == 0:  # removed from the scene
                 continue
             c = self._geom_obstacle(g, leaves)  # a capsule of its own (no box without leaf_boxes)
-            if c is not None and exclusion_m < segment_point_distance(c.p0, c.p1, p) < cfg.obstacle_radius_m:
+            if isinstance(c, Capsule) and exclusion_m < segment_point_distance(c.p0, c.p1, p) < cfg.obstacle_radius_m:
                 out.append(c)
         return out
 
@@ -380,10 +381,10 @@ class Episode:
         score_rng = np.random.default_rng(np.random.SeedSequence([cfg.ik.seed, 0x5C0E]))
         seen = np.zeros(len(self.scene.shoot_ids), bool)
         for f in frames:
-            seen |= f.truth.visibility[:, PICK_INDEX] > 0
+            seen |= f.scored_truth().visibility[:, PICK_INDEX] > 0
         self.in_scope = []
         for i in np.flatnonzero(seen):
-            kp = frames[0].truth.keypoints_world[i]
+            kp = frames[0].scored_truth().keypoints_world[i]
             if self._plan(kp[PICK_INDEX], kp[LEAF3_NODE] - kp[PICK_INDEX], with_obstacles=False,
                           rng=score_rng) is not None:
                 self.in_scope.append(int(self.scene.shoot_ids[i]))
@@ -416,7 +417,7 @@ class Episode:
         axis0 = approach_axis(pick, self.base, stem)
         known = stem is not None and np.all(np.isfinite(stem)) and np.linalg.norm(stem) > 0
         # Tool y along the stem, pointing down it: the same wrist roll as the upright camera views.
-        up = -stem if known else np.array([0.0, 0.0, -1.0])
+        up = -np.asarray(stem, float) if known else np.array([0.0, 0.0, -1.0])
         pivot = np.asarray(stem, float) if known else np.array([0.0, 0.0, 1.0])
         if first_turn_deg is None:
             first = [0.0]
@@ -517,7 +518,7 @@ class Episode:
         the cut, from the last fused state and the window's mean, over the time from the last frame to the cut."""
         cfg = self.config
         lc = cfg.localization
-        state = {"p": pick.copy(), "mean": np.asarray(loc.mean_world[PICK_INDEX], float), "t": frames[-1].t}
+        state: dict[str, Any] = {"p": pick.copy(), "mean": np.asarray(loc.mean_world[PICK_INDEX], float), "t": frames[-1].t}
         if not np.isfinite(state["mean"]).all():
             state["mean"] = pick.copy()
         window = list(frames[-lc.frames:])
@@ -670,7 +671,7 @@ class Episode:
         det = loc.detection
         gi = self._gt_index(det.shoot_id if det is not None else cand.shoot_id_hint,
                             loc.keypoints_world[PICK_INDEX] if loc.detected else cand.pick_world)
-        gt = frames[-1].truth.keypoints_world[gi] if gi is not None else np.full((8, 3), np.nan)
+        gt = frames[-1].scored_truth().keypoints_world[gi] if gi is not None else np.full((8, 3), np.nan)
         err = keypoint_errors_mm(loc.keypoints_world * 1000, gt * 1000)
         res = TargetResult(shoot_id=int(sc.shoot_ids[gi]) if gi is not None else None, detected=loc.detected,
                            keypoints_est_world_m=loc.keypoints_world, keypoints_gt_world_m=gt,
@@ -706,9 +707,10 @@ class Episode:
             return stop(f"not cut, not a tea shoot by its 3-D size ({why})")
         stem = loc.keypoints_world[LEAF3_NODE] - pick
         stem = stem if np.isfinite(stem).all() and np.linalg.norm(stem) > 1e-4 else None
-        plan = self._replan(pick, plan["turn_deg"], stems=(stem, None), standoff=False)
-        if plan is None:
+        replanned = self._replan(pick, plan["turn_deg"], stems=(stem, None), standoff=False)
+        if replanned is None:
             return stop(self._unreachable_note(gt, pick))
+        plan = replanned
         res.approach_turn_deg = plan["turn_deg"]
         self.controller.ignore_geoms[:] = (sc.geom_shoot == gi) if gi is not None else False
         self._set_state(State.PRECUT)
@@ -750,7 +752,7 @@ class Episode:
         else:
             res.note = "not a shoot"
         self.recorder.cut(sc, res)
-        if res.cut_success:
+        if res.cut_success and gi is not None:  # a cut counts only on a true shoot
             sc.remove_shoot(gi)
         self._retreat(pick, plan)
         res.cycle_time_s = sc.time - t_start
@@ -772,10 +774,10 @@ class Episode:
         kp = np.where(np.isfinite(loc.keypoints_world), loc.keypoints_world, cand.keypoints_world)
         kp[PICK_INDEX] = pick
         again = dataclasses.replace(cand, keypoints_world=kp)
-        plan = self._replan(again.pick_world, plan["turn_deg"], stems=(None,))
-        if plan is None:
+        replanned = self._replan(again.pick_world, plan["turn_deg"], stems=(None,))
+        if replanned is None:
             return stop("no stem in the cutter's mouth within the wait, and no plan to try again")
-        return self.attempt(again, plan, retries - 1, since)
+        return self.attempt(again, replanned, retries - 1, since)
 
     # ------------------------------------------------------------------ run
     def go_to_station(self, k: int) -> tuple[float, int]:

@@ -113,15 +113,16 @@ class HarvestEnv(gym.Env):
         self.steps = 0
         self.harvested = 0
         self.reachable = self._reachable_shoots()
-        self._frame = self.scene.capture()
+        self._frame = self._sc.capture()
         return self._obs(), self._info(cut=None)
 
     def step(self, action):
+        sc = self._sc
         a = np.asarray(action, np.float64).reshape(self.action_space.shape)
         if not np.isfinite(a).all():
             raise ConfigError("action", action, "must be finite")
         a = np.clip(a, self.action_space.low, self.action_space.high)
-        ctl, sc, cfg = self.controller, self.scene, self.config
+        ctl, cfg = self.controller, self.config
         q_cmd = ctl.q_cmd.copy()
         if cfg.action == "joint":
             q = np.clip(q_cmd + a[:-1], self.joint_range[:, 0], self.joint_range[:, 1])
@@ -152,16 +153,30 @@ class HarvestEnv(gym.Env):
             self.scene = None
 
     # ------------------------------------------------------------------ pieces
+    @property
+    def _sc(self) -> Scene:
+        """The scene; a clear error before the first reset() (Gymnasium's order: reset, then step)."""
+        if self.scene is None:
+            raise RuntimeError("HarvestEnv: call reset() before step() (or after close())")
+        return self.scene
+
+    @property
+    def _f(self) -> Frame:
+        """The last captured frame (set by reset() and every step())."""
+        if self._frame is None:
+            raise RuntimeError("HarvestEnv: call reset() before step() (or after close())")
+        return self._frame
+
     def _reachable_shoots(self) -> list[int]:
         """Shoots whose observation, pre-cut and cut poses the episode's planner reaches (its scoring rule)."""
-        rng = np.random.default_rng(np.random.SeedSequence([self.scene.config.seed, 0x6E7]))  # not the arm's
-        kp = self.scene.keypoints_world()
+        rng = np.random.default_rng(np.random.SeedSequence([self._sc.config.seed, 0x6E7]))  # not the arm's
+        kp = self._sc.keypoints_world()
         return [i for i in range(len(kp)) if self.episode._plan(kp[i, PICK_INDEX], kp[i, LEAF3_NODE] - kp[i, PICK_INDEX],
                                                               with_obstacles=False, rng=rng) is not None]
 
     def _cut(self) -> dict:
         """Close the blades: the nearest shoot whose true pick point is within the tolerance is harvested."""
-        sc, tol = self.scene, self.config.episode.cut_tolerance_m
+        sc, tol = self._sc, self.config.episode.cut_tolerance_m
         cutter = self.controller.cutter_pos()
         dist = np.linalg.norm(sc.keypoints_world()[:, PICK_INDEX] - cutter, axis=1)
         dist[sc.removed] = np.inf
@@ -173,7 +188,7 @@ class HarvestEnv(gym.Env):
         return {"success": ok, "shoot_id": int(sc.shoot_ids[i]) if ok else None, "error_mm": float(dist[i] * 1000)}
 
     def _obs(self) -> dict:
-        sc, f = self.scene, self._frame
+        sc, f = self._sc, self._f
         quat = np.zeros(4)
         mujoco.mju_mat2Quat(quat, sc.data.site_xmat[sc.cutter_site])
         return {"rgb": f.rgb, "depth": f.depth_z16, "qpos": self.controller.q.astype(np.float64),
@@ -182,13 +197,13 @@ class HarvestEnv(gym.Env):
 
     def _info(self, cut: dict | None) -> dict:
         """Ground truth for reward shaping and scoring (never in the observation)."""
-        sc, t = self.scene, self._frame.truth
+        sc, t = self._sc, self._f.scored_truth()
         return {"time_s": sc.time, "shoot_ids": sc.shoot_ids.copy(), "removed": sc.removed.copy(),
                 "keypoints_px": t.keypoints_px.copy(), "visibility": t.visibility.copy(),
                 "keypoints_world_m": sc.keypoints_world().copy(),
                 "reachable": np.isin(np.arange(len(sc.shoot_ids)), self.reachable),  # fixed size for vector envs
                 "harvested": self.harvested, "arm_tree_contacts": self.controller.contact_events,
-                "T_world_camera": self._frame.T_world_camera.copy(), "cut": cut}
+                "T_world_camera": self._f.T_world_camera.copy(), "cut": cut}
 
 
 def _image_shape(camera) -> tuple[int, int]:

@@ -49,7 +49,7 @@ def run_expert(env) -> ExpertRun:
         raise ValueError("the expert acts with joint deltas: use HarvestEnvConfig(action='joint')")
     ep, ctl = base.episode, base.controller
     n = env.action_space.shape[0]
-    totals = {"steps": 0, "reward": 0.0, "cuts": 0}
+    totals: dict[str, float] = {"steps": 0, "reward": 0.0, "cuts": 0}
 
     def act(delta: np.ndarray | None = None, cut: bool = False) -> None:
         action = np.zeros(n, np.float32)
@@ -74,4 +74,4 @@ def run_expert(env) -> ExpertRun:
         result = ep.run()
     finally:
         del ctl.tick, ctl.advance_to
-    return ExpertRun(totals["steps"], totals["reward"], base.harvested, totals["cuts"], result)
+    return ExpertRun(int(totals["steps"]), totals["reward"], base.harvested, int(totals["cuts"]), result)

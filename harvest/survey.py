@@ -7,6 +7,7 @@ one shoot; the higher-scoring view's estimate is kept. No ground-truth id is use
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,12 +112,13 @@ def gate_offset_m(survey_pick_m: np.ndarray, fused_pick_m: np.ndarray, view_axis
     return ray_distance_m(p[None], survey_origin_m, q[None])
 
 
-def merge_candidates(found: list[tuple[Detection, np.ndarray]] | list[tuple[Detection, np.ndarray, np.ndarray]],
+def merge_candidates(found: Sequence[tuple[Detection, np.ndarray] | tuple[Detection, np.ndarray, np.ndarray]],
                      merge_gate_m: float = 0.03) -> list[Candidate]:
     """One candidate per shoot from (detection, world keypoints (8, 3)[, the view's camera position (3,)]) of all
     survey views."""
     out: list[Candidate] = []
-    for det, kw, *origin in sorted(found, key=lambda x: -x[0].score):
+    for entry in sorted(found, key=lambda x: -x[0].score):
+        det, kw, origin = entry[0], entry[1], entry[2:]
         pick = kw[PICK_INDEX]
         if not np.isfinite(pick).all():
             continue

@@ -8,6 +8,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import Any
 
 STAGES: tuple[str, ...] = ("physics", "rendering", "perception", "fusion", "ik", "recording")
 
@@ -24,7 +25,7 @@ class StageTimer:
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
-        entry = [name, self.clock(), 0.0]
+        entry: list[Any] = [name, self.clock(), 0.0]
         self._stack.append(entry)
         try:
             yield

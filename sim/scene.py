@@ -173,6 +173,13 @@ class Frame:
     def truth(self, value: ShootTruth | None) -> None:
         self._truth, self.truth_source = value, None
 
+    def scored_truth(self) -> ShootTruth:
+        """`truth` for a caller that scores the frame: a ValueError for one captured without ground truth."""
+        t = self.truth
+        if t is None:
+            raise ValueError("this frame was captured with ground_truth=False: there is nothing to score it against")
+        return t
+
 
 class Scene:
     """Build, step, render and reset the simulated tea tree and arm."""

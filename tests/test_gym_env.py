@@ -99,3 +99,16 @@ def test_bad_env_config_is_named():
 
     with pytest.raises(ConfigError, match="render_mode"):
         HarvestEnv(_config(), render_mode="human")
+
+
+def test_a_step_before_reset_and_after_close_names_the_order():
+    """Gymnasium's order is reset, then step: before the first reset (and after close) a step says so."""
+    from harvest.gym_env import HarvestEnv
+
+    env = HarvestEnv(_config())
+    action = np.zeros(env.action_space.shape)
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
+        env.step(action)
+    env.close()
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
+        env.step(action)

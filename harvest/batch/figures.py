@@ -60,7 +60,8 @@ def write_figures(summary: list[dict], out: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(10.0, 0.5 * len(summary) + 1.8))
     names = [f"{_label(g['settings'], varying)}, {g['settings']['wind_speed_mps']:g} m/s" for g in summary]
     left = [0.0] * len(summary)
-    failure_colours = [c for c in plt.get_cmap("tab10").colors if c != plt.get_cmap("tab10").colors[2]]  # no green
+    tab10 = plt.get_cmap("tab10").colors  # type: ignore[attr-defined]  # a ListedColormap: it has them
+    failure_colours = [c for c in tab10 if c != tab10[2]]  # no green
     for i, reason in enumerate(reasons):
         n = [g["outcomes"].get(reason, 0) for g in summary]
         colour = "tab:green" if reason == HARVESTED else failure_colours[(i - 1) % len(failure_colours)]

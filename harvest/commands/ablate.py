@@ -16,7 +16,7 @@ from perception.model.loss import SMALL_BOX_PX
 from perception.train.trainer import TrainConfig
 
 # From the paper's abstract (Front. Plant Sci. 16:1697209): the only figures we have.
-PAPER = {
+PAPER: dict[str, dict[str, object]] = {
     "yolo11n-pose": {"params": 2_696_611, "GFLOPs": 6.7},
     "ecs-tea": {"params": 1_372_343, "GFLOPs": 4.5, "size_MB": 3.3, "FPS": 370.4,
                 "note": "98.7 % detection, 95.3 % keypoint accuracy; vs A: mAP@0.5(K) +4.9, R(K) +3.8, P(K) +3.4"},

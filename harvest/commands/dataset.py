@@ -14,6 +14,7 @@ import re
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from harvest.dataset_render import RenderConfig
 from perception.checks import flag
@@ -83,7 +84,8 @@ def render_resolution(width: int, height: int) -> tuple[str, int | None]:
 def _splits(args: argparse.Namespace):
     from perception.data.splits import SplitConfig
 
-    return SplitConfig(*args.split, seed=args.seed)
+    train, val, test = args.split
+    return SplitConfig(train, val, test, seed=args.seed)
 
 
 def run_render(args: argparse.Namespace) -> int:
@@ -94,7 +96,7 @@ def run_render(args: argparse.Namespace) -> int:
     if args.images is None or args.out is None:
         raise ConfigError("--images/--out", None, "rendering needs --images N and --out DIR")
     resolution, imgsz = render_resolution(*parse_imgsz(args.imgsz))
-    ranges = {name: tuple(getattr(args, name)) for name in ("distance_m", "camera_height_m")
+    ranges: dict[str, Any] = {name: tuple(getattr(args, name)) for name in ("distance_m", "camera_height_m")
               if getattr(args, name, None) is not None}
     config = RenderConfig(images=args.images, seed=args.seed, resolution=resolution,
                           images_per_tree=args.images_per_tree, **ranges)

@@ -270,6 +270,7 @@ def run(args: argparse.Namespace) -> int:
     with staged_output(out, EPISODE_OUTPUTS, args.overwrite) as build:  # an interrupted run leaves `out` as it was
         recorder = None if args.no_rrd else EpisodeRecorder(build / "episode.rrd",
                                                             recording_id=f"episode-{cfg.scene.seed}")
+        unstable: SimulationError | None
         try:
             with torch_threads(args.threads if cfg.detector == "ecs-tea" else None):
                 result = run_episode(cfg, recorder, progress)

@@ -7,6 +7,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from sim.errors import ConfigError
 
@@ -140,7 +141,7 @@ def _localize(args, source, camera_json, has_truth, detector, config, recorder) 
         camera = camera or camera_model(win, camera_json)
         res = localize_window(win, detector, config, camera)
         cam_pts, f = res.camera_points(), res.fused
-        entry = {"t_s": round(res.t_s, 6), "frame_meta": {k: v for k, v in win[-1].meta.items() if k == "index"},
+        entry: dict[str, Any] = {"t_s": round(res.t_s, 6), "frame_meta": {k: v for k, v in win[-1].meta.items() if k == "index"},
                  "shoots": []}
         scored, truth_cam, pick_errors = None, None, []
         if has_truth:
