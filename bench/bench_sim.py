@@ -1,5 +1,6 @@
 """Simulator speed, new path against the previous one, side by side in one run (interleaved, so both see the
-same machine load): physics with wind, apply_wind at 1x/2x/4x the twigs, and the RGB-D capture.
+same machine load): physics with wind, apply_wind at 1x/2x/4x the twigs, the impact substeps' per-step check (on
+against off), and the RGB-D capture.
 
 Previous paths, kept here for the comparison only:
   physics  drag recomputed every 2 ms step (gusts in double-precision cosines) and summed into the bodies by a
@@ -160,6 +161,15 @@ def main() -> None:
     print(f"physics with wind, per step: previous {us['previous']:.0f} us, new {us['new']:.0f} us "
           f"(MuJoCo alone {us['mj_step only']:.0f} us) -> new is {us['previous'] / us['new']:.2f}x faster; "
           f"real-time factor new {scene.model.opt.timestep * 1e6 / us['new']:.1f}")
+
+    # Impact substeps (session 26): their per-step check of the tree's speeds, on against off, on sway (no split)
+    plain = Scene(dataclasses.replace(scene.config, substep_speed_rad_s=0.0))
+    plain.advance(0.2)
+    t = interleaved({"on": lambda: scene.step(args.steps), "off": lambda: plain.step(args.steps)}, args.rounds)
+    on_us, off_us = t["on"] / args.steps * 1e6, t["off"] / args.steps * 1e6
+    print(f"impact substeps' check, per step in sway: on {on_us:.0f} us, off {off_us:.0f} us -> {on_us / off_us:.3f}x "
+          f"(steps split: {scene.substeps_taken} substeps on)")
+    plain.close()
 
     print("apply_wind per call at a gust sample, 1x / 2x / 4x twigs (sum by index vs the previous dense matrix and "
           "gust evaluation):")
