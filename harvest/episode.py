@@ -93,6 +93,7 @@ from sim.ik import (
     approach_axis,
     obstacle_distance_m,
     segment_point_distance,
+    swept_box,
 )
 from sim.keypoints import PICK_INDEX
 from sim.rotations import axis_rotation
@@ -321,9 +322,15 @@ class Episode:
                 copies.append((int(g), o))
         near = {g: segment_point_distance(o.p0, o.p1, pick) for g, o in copies if isinstance(o, Capsule)}
         own = {int(sc.geom_shoot[g]) for g, d in near.items() if sc.geom_shoot[g] >= 0 and d < cfg.obstacle_exclusion_m}
-        return [o for g, o in copies if int(sc.geom_shoot[g]) not in own
+        kept = [o for g, o in copies if int(sc.geom_shoot[g]) not in own
                 and obstacle_distance_m(o, pick) < cfg.obstacle_radius_m
                 and not near.get(g, math.inf) <= cfg.obstacle_exclusion_m]
+        sway_m = cfg.approach_leaf_sway_per_wind2_m * cfg.scene.wind.mean_speed_mps ** 2
+        if sway_m > 0:
+            az = math.radians(cfg.scene.wind.direction_deg)
+            kept = [swept_box(o, np.array([math.cos(az), math.sin(az), 0.0]), sway_m) if isinstance(o, Box) else o
+                    for o in kept]
+        return kept
 
     def _gt_index(self, shoot_id: int | None, pick_est: np.ndarray) -> int | None:
         """Scene index of the shoot a target is (oracle id, else the nearest true pick point still on the tree

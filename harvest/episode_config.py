@@ -121,6 +121,9 @@ class EpisodeConfig(Checked):
                                        "intruding reachable turn); 0 = the first reachable turn")
     approach_max_intrusion_m: float = spec(0.02, non_negative("m", 10.0),
                                            "summed over the approach's checked configurations (8 a segment)")
+    approach_leaf_sway_per_wind2_m: float = spec(0.0, non_negative("m/(m/s)^2", 1.0),
+                                                 "the approach's leaf boxes reach this x wind speed^2 further "
+                                                 "downwind (a leaf swings into the path from upwind); 0 = static")
     # 0.3 -> 0.6 rad in session 21: turn 0 of a traced miss (ECS-Tea, seed 4913, shoot 5, 3 m/s) intruded 0.15 m
     # and its +-20 deg turns were refused for 0.30 and 0.36 rad more than turn 0's span; the blades then met a leaf
     # of the carrying twig 85 mm out and pushed the shoot 40 mm away (docs/harvest.md, session 21)

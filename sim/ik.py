@@ -98,6 +98,14 @@ class Box:
 Obstacle = Capsule | Box
 
 
+def swept_box(box: Box, direction: np.ndarray, distance_m: float) -> Box:
+    """The box in `box`'s own axes that encloses `box` swept distance_m along `direction` (e.g. a leaf that may swing
+    that far downwind): the centre moved half the sweep, each half-size grown by the half sweep's extent along it."""
+    u = np.asarray(direction, float)
+    half_sweep = 0.5 * float(distance_m) * u / np.linalg.norm(u)
+    return Box(box.centre + half_sweep, box.rot, box.half_m + np.abs(box.rot.T @ half_sweep), box.name)
+
+
 def angle_between(a: np.ndarray, b: np.ndarray) -> float:
     """Angle in rad between two (not necessarily unit) vectors."""
     c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))

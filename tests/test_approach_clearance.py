@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 
 from sim.arm import ArmConfig
-from sim.ik import ArmIK, Box, Capsule, ClearanceModel, joint_path, obstacle_distance_m, segment_point_distance
+from sim.ik import (
+    ArmIK,
+    Box,
+    Capsule,
+    ClearanceModel,
+    joint_path,
+    obstacle_distance_m,
+    segment_point_distance,
+    swept_box,
+)
 from sim.rotations import axis_rotation
 
 
@@ -261,3 +270,22 @@ def test_a_retry_whose_turn_is_unreachable_now_tries_the_base_axis():
         assert asked == [0.0]  # on the base's axis already: asked once
     finally:
         ep.scene.close()
+
+
+def test_a_swept_box_encloses_the_box_at_both_ends_of_the_sweep_by_hand():
+    """Axis-aligned 2 x 4 x 6 cm box swept 10 cm along +x: centre 5 cm on, half-sizes (6, 2, 3) cm; the same box
+    turned 90 deg about z swept along +x grows along its own y (now world x) instead; every corner of the box at
+    both ends of the sweep lies inside (or on) the swept one."""
+    box = Box(np.zeros(3), np.eye(3), np.array([0.01, 0.02, 0.03]))
+    s = swept_box(box, np.array([2.0, 0.0, 0.0]), 0.1)  # the direction need not be unit
+    np.testing.assert_allclose(s.centre, [0.05, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(s.half_m, [0.06, 0.02, 0.03], atol=1e-12)
+    R = axis_rotation(np.array([0, 0, 1.0]), math.pi / 2)
+    turned = swept_box(Box(np.zeros(3), R, box.half_m), np.array([1.0, 0, 0]), 0.1)
+    np.testing.assert_allclose(turned.half_m, [0.01, 0.07, 0.03], atol=1e-12)
+    for b, sw in ((box, s), (Box(np.zeros(3), R, box.half_m), turned)):
+        for end in (0.0, 0.1):
+            for sign in np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T:
+                corner = b.centre + np.array([end, 0, 0]) + b.rot @ (sign * b.half_m)
+                local = sw.rot.T @ (corner - sw.centre)
+                assert np.all(np.abs(local) <= sw.half_m + 1e-12)
