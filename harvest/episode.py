@@ -327,9 +327,8 @@ class Episode:
                 and not near.get(g, math.inf) <= cfg.obstacle_exclusion_m]
         sway_m = cfg.approach_leaf_sway_per_wind2_m * cfg.scene.wind.mean_speed_mps ** 2
         if sway_m > 0:
-            az = math.radians(cfg.scene.wind.direction_deg)
-            kept = [swept_box(o, np.array([math.cos(az), math.sin(az), 0.0]), sway_m) if isinstance(o, Box) else o
-                    for o in kept]
+            downwind = cfg.scene.wind.direction()
+            kept = [swept_box(o, downwind, sway_m) if isinstance(o, Box) else o for o in kept]
         return kept
 
     def _gt_index(self, shoot_id: int | None, pick_est: np.ndarray) -> int | None:

@@ -138,7 +138,7 @@ def _undistort_kannala_brandt4(x: np.ndarray, y: np.ndarray, c: tuple[float, ...
     return x * scale, y * scale
 
 
-def deproject(intrinsics: Intrinsics, uv: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
+def deproject(intrinsics: Intrinsics, uv: np.ndarray, depth_m: np.ndarray | float) -> np.ndarray:
     """Map pixels (..., 2) with planar depths (...) to camera-frame points (..., 3), as rs2_deproject_pixel_to_point."""
     uv = np.asarray(uv, dtype=float)
     if uv.ndim < 1 or uv.shape[-1] != 2:
@@ -203,5 +203,5 @@ def reproject(intrinsics: Intrinsics, T_world_from: np.ndarray, T_world_to: np.n
     for name, T in (("T_world_from", T0), ("T_world_to", T1)):
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise GeometryError(name, f"shape {T.shape}", "must be a finite 4x4 homogeneous transform")
-    world = camera_to_world(T0, deproject(intrinsics, uv, np.asarray(depth_m, float)))
+    world = camera_to_world(T0, deproject(intrinsics, uv, depth_m))
     return project(intrinsics, (world - T1[:3, 3]) @ T1[:3, :3])

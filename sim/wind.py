@@ -58,6 +58,11 @@ class WindConfig(Checked):
                               f"the highest gust frequency must be at most a quarter of wind.field_rate_hz "
                               f"({self.field_rate_hz:g} Hz): a field held between samples passes less of it")
 
+    def direction(self) -> np.ndarray:
+        """Unit vector (horizontal) the mean wind blows towards."""
+        th = math.radians(self.direction_deg)
+        return np.array([math.cos(th), math.sin(th), 0.0])
+
 
 def gust_psd(f_hz: np.ndarray, spectrum: str, sigma: float, U: float, L: float) -> np.ndarray:
     """One-sided gust power spectral density S(f) (m^2/s^2/Hz) integrating to about sigma^2."""
@@ -81,9 +86,8 @@ class WindField:
         self.cfg = cfg
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0 if seed is None else seed, 0x57D]))
         U = cfg.mean_speed_mps
-        th = math.radians(cfg.direction_deg)
-        e = np.array([math.cos(th), math.sin(th), 0.0])
-        e_perp = np.array([-math.sin(th), math.cos(th), 0.0])
+        e = cfg.direction()
+        e_perp = np.array([-e[1], e[0], 0.0])
         self.mean = U * e
         sigma_u = cfg.turbulence_intensity * U
         f_lo, f_hi = cfg.frequency_range_hz
