@@ -1,4 +1,4 @@
-"""Wind: drag magnitude against 0.5 rho Cd A U^2, sway in gusts, none without wind, determinism."""
+"""Wind: drag magnitude against 0.5 rho Cd A U^2, sway in gusts, none without wind, determinism, any azimuth."""
 
 import numpy as np
 import pytest
@@ -133,3 +133,34 @@ def test_gust_band_variance_follows_the_kaimal_spectrum_to_20_hz():
         ratio = [np.trapezoid(P[(f >= a) & (f < b)], f[(f >= a) & (f < b)])
                  / (scale * scipy.integrate.quad(kaimal, a, b)[0]) for a, b in bands]
         np.testing.assert_allclose(ratio, 1.0, atol=0.05, err_msg=f"seed {seed}: {np.round(ratio, 3)}")
+
+
+@pytest.mark.parametrize("direction_deg", [0.0, 135.0, 270.0])
+def test_steady_wind_bends_shoots_downwind_in_any_direction(direction_deg):
+    """Steady 4 m/s from any azimuth: the drag does positive work, so (nearly) every pick point moves with a
+    positive component along the wind's azimuth (cos, sin of direction_deg), and the shoots' mean horizontal
+    displacement points within 25 deg of it (each twig's hinges let it bend only in some directions)."""
+    wind = WindConfig(mean_speed_mps=4.0, turbulence_intensity=0.0, direction_deg=direction_deg)
+    scene = Scene(SceneConfig(wind=wind))
+    rest = scene.keypoints_world()[:, -1].copy()
+    scene.advance(3.0)
+    horiz = (pick_point_track(scene, 0.5).mean(0) - rest)[:, :2]  # (S, 2) mean horizontal displacement
+    th = np.radians(direction_deg)
+    downwind = np.array([np.cos(th), np.sin(th)])
+    assert np.median(np.linalg.norm(horiz, axis=1)) > 1e-3  # bent by millimetres at least
+    assert np.mean(horiz @ downwind > 0) >= 0.9, horiz @ downwind
+    mean = horiz.mean(0)
+    assert mean @ downwind / np.linalg.norm(mean) > np.cos(np.radians(25.0)), mean
+
+
+def test_gust_field_follows_the_wind_azimuth():
+    """At 210 deg the mean wind is U (cos, sin) of the azimuth and the gusts' along-wind spread is I U, the
+    cross-wind one lateral_ratio times that (the field's axes turn with the wind)."""
+    cfg = WindConfig(mean_speed_mps=3.0, turbulence_intensity=0.3, direction_deg=210.0)
+    field = WindField(cfg, seed=2)
+    u = np.array([field.velocity(np.array([[0.5, 0.0, 1.5]]), t)[0] for t in np.arange(0, 600, 0.2)])
+    th = np.radians(210.0)
+    along, cross = np.array([np.cos(th), np.sin(th), 0.0]), np.array([-np.sin(th), np.cos(th), 0.0])
+    np.testing.assert_allclose(u.mean(0)[:2], 3.0 * along[:2], atol=0.2)
+    assert (u @ along).std() == pytest.approx(0.9, rel=0.2)
+    assert (u @ cross).std() == pytest.approx(0.75 * 0.9, rel=0.25)
