@@ -390,9 +390,7 @@ class Episode:
             seen |= f.scored_truth().visibility[:, PICK_INDEX] > 0
         self.in_scope = []
         for i in np.flatnonzero(seen):
-            kp = frames[0].scored_truth().keypoints_world[i]
-            if self._plan(kp[PICK_INDEX], kp[LEAF3_NODE] - kp[PICK_INDEX], with_obstacles=False,
-                          rng=score_rng) is not None:
+            if self._reaches_truth(frames[0].scored_truth().keypoints_world[i], False, score_rng):
                 self.in_scope.append(int(self.scene.shoot_ids[i]))
         # shoot ids (the detector's, else the scorer's match: a scene index, mapped to its id) of the candidates
         # the score rule lets become targets: a shoot seen only below it is one the survey missed (since session 25;
@@ -571,12 +569,20 @@ class Episode:
                                  self.config.localization_tolerance_m * 1000,
                                  self._true_pick_reachable(truth, 0x0A7E, self.frame_index))
 
+    def _reaches_truth(self, truth: np.ndarray, with_obstacles: bool, rng: np.random.Generator) -> bool:
+        """Scoring only: whether a plan reaches a true shoot's pick point (keypoints (8, 3)): along its true stem,
+        or else as the robot's selection plans, with an upright stem (since session 27: before, the true stem
+        alone, which left out of scope 18 shoots over 20 seeds that the robot's plan reaches, 16 of them cut)."""
+        pick = truth[PICK_INDEX]
+        return (self._plan(pick, truth[LEAF3_NODE] - pick, with_obstacles=with_obstacles, rng=rng) is not None
+                or self._plan(pick, None, with_obstacles=with_obstacles, rng=rng) is not None)
+
     def _true_pick_reachable(self, truth: np.ndarray, *stream: int) -> bool:
-        """Scoring only: whether the scorer's plan (obstacles, the true stem) reaches a true shoot's pick point
-        (keypoints (8, 3)); its IK restarts draw from a stream of their own keyed by `stream`, so scoring never
-        changes the arm's later motions."""
+        """Scoring only: whether the scorer's plan (obstacles; `_reaches_truth`) reaches a true shoot's pick point;
+        its IK restarts draw from a stream of their own keyed by `stream`, so scoring never changes the arm's later
+        motions."""
         rng = np.random.default_rng(np.random.SeedSequence([self.config.ik.seed, *stream]))
-        return self._plan(truth[PICK_INDEX], truth[LEAF3_NODE] - truth[PICK_INDEX], rng=rng) is not None
+        return self._reaches_truth(truth, True, rng)
 
     def select(self, cands: list[Candidate]) -> tuple[Candidate, dict] | None:
         cfg = self.config

@@ -25,7 +25,6 @@ from harvest.controller import ArmController
 from harvest.episode import Episode, EpisodeConfig
 from perception.checks import Checked, OneOf, integer, non_negative, positive, spec
 from perception.errors import ConfigError
-from perception.keypoints import LEAF3_NODE
 from sim.arm import describe_arm
 from sim.keypoints import PICK_INDEX
 from sim.scene import Frame, Scene
@@ -171,8 +170,7 @@ class HarvestEnv(gym.Env):
         """Shoots whose observation, pre-cut and cut poses the episode's planner reaches (its scoring rule)."""
         rng = np.random.default_rng(np.random.SeedSequence([self._sc.config.seed, 0x6E7]))  # not the arm's
         kp = self._sc.keypoints_world()
-        return [i for i in range(len(kp)) if self.episode._plan(kp[i, PICK_INDEX], kp[i, LEAF3_NODE] - kp[i, PICK_INDEX],
-                                                              with_obstacles=False, rng=rng) is not None]
+        return [i for i in range(len(kp)) if self.episode._reaches_truth(kp[i], False, rng)]
 
     def _cut(self) -> dict:
         """Close the blades: the nearest shoot whose true pick point is within the tolerance is harvested."""

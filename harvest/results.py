@@ -91,12 +91,13 @@ def out_of_reach_note(point_error_mm: float, tolerance_mm: float, true_reachable
     `at_selection` the survey's) is point_error_mm from the true pick point; whether the scorer's own plan reaches
     the true one (`true_reachable`). Within tolerance_mm of it the loss is the planner's, not localization's:
     "out of reach at the edge" (the re-plan keeps its approach turn, the IK restarts from its own stream) or, at
-    selection, the stem-less plan (an upright stem assumed) against the scorer's along the true stem."""
+    selection, the stem-less plan (an upright stem assumed) for the survey's point against the scorer's for the
+    true one."""
     off = f"{point_error_mm:.1f} mm"
     close = bool(point_error_mm <= tolerance_mm)
     if at_selection:
         return (f"out of reach at selection (the survey's point, {off} from the true one, planned with an upright "
-                "stem; the scorer's plan along the true stem reaches the true one)" if close else
+                "stem; the scorer's plan reaches the true one)" if close else
                 f"out of reach at selection (the survey's point, {off} from the true one; the true one is reachable: "
                 "a localization error)")
     if not true_reachable:

@@ -128,6 +128,27 @@ def test_a_survey_point_no_approach_from_the_base_reaches_is_planned_along_its_s
     assert dropped.targets[0].shoot_id != first.shoot_id
 
 
+def test_a_shoot_only_the_upright_plan_reaches_is_in_scope(monkeypatch):
+    """Scoring (since session 27): a shoot whose pick point no plan along its true stem reaches, but the robot's
+    own upright-stem plan does, is in scope and a target like any other (before, the scorer planned along the true
+    stem only and left such shoots out of scope, so missing them cost nothing)."""
+    default = _episode_with_a_shoot_out_of_reach(monkeypatch, None, False)
+    first = default.targets[0]
+    plan = Episode._plan
+
+    def patched(self, pick, stem, *args, **kw):
+        gi = int(np.flatnonzero(self.scene.shoot_ids == first.shoot_id)[0])
+        if stem is not None and np.linalg.norm(np.asarray(pick) - self.scene.keypoints_world()[gi, PICK_INDEX]) < 0.03:
+            return None
+        return plan(self, pick, stem, *args, **kw)
+
+    monkeypatch.setattr(Episode, "_plan", patched)
+    cfg = EpisodeConfig(scene=SceneConfig.from_toml(CI).with_seed(0), detector="oracle", targets=1)
+    upright_only = Episode(cfg).run()
+    assert upright_only.in_scope == default.in_scope > 0
+    assert upright_only.targets[0].shoot_id == first.shoot_id and upright_only.targets[0].cut_success
+
+
 @pytest.mark.parametrize("err_mm, reachable, at_selection, start, words", [
     (0.9, True, False, "out of reach at the edge (", "0.9 mm from the true one"),
     (25.04, True, False, "fused pick point out of reach (", "25.0 mm away, is reachable: a localization error"),
