@@ -171,3 +171,21 @@ def test_servo_cut_harvests_more_than_the_open_loop_cut_at_5_mps(tmp_path):
             assert r["config"]["approach"] == approach
             harvested[approach] += sum(t["cut"]["success"] for t in r["targets"])
     assert harvested["servo"] > harvested["open-loop"]
+
+
+def test_ecs_tea_episode_on_the_848x480_stream(tmp_path):
+    """The D435i's other stream (848x480: another width, focal and principal point) end to end with ECS-Tea:
+    detection letterboxed from the wider image, keypoints back in its pixels, deprojection with its intrinsics.
+    Every detected target's fused pick point lies within 5 mm of the true one (an intrinsics slip puts it
+    centimetres off) and the CI scene's two targets are cut."""
+    cfg = tmp_path / "ci848.toml"
+    cfg.write_text(CI.read_text() + '\n[camera]\nresolution = "848x480"\n')
+    out = tmp_path / "out"
+    assert main(["episode", "--config", str(cfg), "--seed", "0", "--wind-speed", "1.0", "--targets", "2",
+                 "--frames", "4", "--out", str(out), "--no-rrd"]) == 0
+    r = load(out)
+    assert r["config"]["scene"]["camera"]["resolution"] == "848x480" and r["config"]["detector"] == "ecs-tea"
+    detected = [t for t in r["targets"] if t["detected"]]
+    assert len(detected) == 2
+    assert all(t["pick_error_mm"] < 5.0 for t in detected), [t["pick_error_mm"] for t in detected]
+    assert sum(t["cut"]["success"] for t in r["targets"]) == 2
