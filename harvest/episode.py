@@ -55,6 +55,7 @@ from harvest.results import (
     StationResult,
     TargetResult,
     cut_miss_note,
+    no_shoot_note,
     out_of_reach_note,
     shoot_parts_met,
 )
@@ -344,15 +345,12 @@ class Episode:
         i = int(np.argmin(dist))
         return i if dist[i] < TRUTH_MATCH_M else None
 
-    def _no_shoot_note(self, survey_pick: np.ndarray) -> str:
-        """Why no true shoot matched a candidate (scoring only): its survey point lies within TRUTH_MATCH_M of a
-        shoot cut before (a second placement of it), or of none ("not a shoot": a false detection)."""
-        p = np.asarray(survey_pick, float)
-        if self.scene.removed.any() and np.isfinite(p).all():
-            dist = np.linalg.norm(self.scene.keypoints_world()[self.scene.removed, PICK_INDEX] - p, axis=1)
-            if dist.min() < TRUTH_MATCH_M:
-                return "its shoot was cut before"
-        return "not a shoot"
+    def _no_shoot_note(self, cand: Candidate) -> str:
+        """Why no true shoot matched a candidate (scoring only; `harvest.results.no_shoot_note`)."""
+        sc = self.scene
+        picks = sc.keypoints_world()[:, PICK_INDEX]
+        return no_shoot_note(cand.pick_world, cand.view_origin_m, picks[~sc.removed], picks[sc.removed],
+                             TRUTH_MATCH_M)
 
     # ------------------------------------------------------------------ stages
     def survey_view(self, aim_m, q0: np.ndarray) -> IKResult:
@@ -683,6 +681,8 @@ class Episode:
         det = loc.detection
         gi = self._gt_index(det.shoot_id if det is not None else cand.shoot_id_hint,
                             loc.keypoints_world[PICK_INDEX] if loc.detected else cand.pick_world)
+        if gi is None:  # a fused point off every shoot: the target is the shoot the robot went for (the survey's
+            gi = g0  # match; since session 27, before a true shoot localized far off was scored as no shoot)
         gt = frames[-1].scored_truth().keypoints_world[gi] if gi is not None else np.full((8, 3), np.nan)
         err = keypoint_errors_mm(loc.keypoints_world * 1000, gt * 1000)
         res = TargetResult(shoot_id=int(sc.shoot_ids[gi]) if gi is not None else None, detected=loc.detected,
@@ -699,7 +699,7 @@ class Episode:
         def stop(note: str) -> TargetResult:
             # a candidate no true shoot is near (survey point, else fused point) was a false detection, or a second
             # survey placement of a shoot already cut
-            res.note = note if gi is not None else f"{note}; {self._no_shoot_note(cand.pick_world)}"
+            res.note = note if gi is not None else f"{note}; {self._no_shoot_note(cand)}"
             res.cycle_time_s = sc.time - t_start
             self.controller.ignore_geoms[:] = False
             return res
@@ -762,7 +762,7 @@ class Episode:
                                          shoot_parts_met(res.target_contact_events),
                                          (res.cut_along_stem_mm, res.cut_beside_stem_mm))
         else:
-            res.note = "not a shoot"
+            res.note = self._no_shoot_note(cand)
         self.recorder.cut(sc, res)
         if res.cut_success and gi is not None:  # a cut counts only on a true shoot
             sc.remove_shoot(gi)

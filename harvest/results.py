@@ -107,6 +107,33 @@ def out_of_reach_note(point_error_mm: float, tolerance_mm: float, true_reachable
             f"fused pick point out of reach (the true one, {off} away, is reachable: a localization error)")
 
 
+def no_shoot_note(survey_pick_m: np.ndarray, view_origin_m: np.ndarray | None, live_picks_m: np.ndarray,
+                  cut_picks_m: np.ndarray, match_m: float) -> str:
+    """The scorer's note on a candidate that matched no true shoot (scoring only): its survey point lies within
+    match_m of a shoot cut before ("its shoot was cut before": a second placement of it); else, with the survey
+    view's camera position, the true pick point on the tree (`live_picks_m` (S, 3)) nearest the survey's ray, if
+    within match_m of it: the detection was a shoot the survey's depth placed off along the ray ("not a shoot
+    where the survey placed it (a true pick point X mm from its survey ray, Y mm nearer/farther than the survey's
+    depth)"); else "not a shoot (no true pick point within X mm)", a false detection."""
+    p = np.asarray(survey_pick_m, float)
+    if len(cut_picks_m) and np.isfinite(p).all() and np.linalg.norm(cut_picks_m - p, axis=1).min() < match_m:
+        return "its shoot was cut before"
+    if not (np.isfinite(p).all() and len(live_picks_m)):
+        return "not a shoot"
+    if view_origin_m is not None:
+        o = np.asarray(view_origin_m, float)
+        u = (p - o) / np.linalg.norm(p - o)
+        v = np.asarray(live_picks_m, float) - o
+        along = v @ u  # (S,) each true pick point's depth along the ray
+        perp = np.linalg.norm(v - along[:, None] * u, axis=1)
+        i = int(np.argmin(np.where(along > 0, perp, np.inf)))
+        if along[i] > 0 and perp[i] < match_m:
+            dz = (along[i] - float(np.linalg.norm(p - o))) * 1000
+            return (f"not a shoot where the survey placed it (a true pick point {perp[i] * 1000:.0f} mm from its "
+                    f"survey ray, {abs(dz):.0f} mm {'farther' if dz > 0 else 'nearer'} than the survey's depth)")
+    return f"not a shoot (no true pick point within {np.linalg.norm(live_picks_m - p, axis=1).min() * 1000:.0f} mm)"
+
+
 def cut_miss_note(cut_error_mm: float, pick_error_mm: float, localization_tolerance_mm: float,
                   met_parts: Sequence[str] = (), along_beside_mm: tuple[float, float] | None = None) -> str:
     """The scorer's note on a missed cut: "cut missed (X mm)" when the fused pick point was within the

@@ -12,7 +12,7 @@ import pytest
 
 import sim  # noqa: F401
 from harvest.episode import Episode, EpisodeConfig
-from harvest.results import out_of_reach_note
+from harvest.results import no_shoot_note, out_of_reach_note
 from harvest.survey import merge_candidates, worth_a_target
 from perception.detector import Detection
 from perception.errors import ConfigError
@@ -164,3 +164,48 @@ def test_out_of_reach_notes_name_the_planner_within_tolerance_and_localization_b
     localization's; a true point the scorer cannot reach either is out of reach whatever the error."""
     note = out_of_reach_note(err_mm, 10.0, reachable, at_selection=at_selection)
     assert note.startswith(start) and words in note
+
+
+def test_no_shoot_note_tells_a_misplaced_shoot_from_a_false_detection():
+    """By hand: the survey camera at the origin looking along +x, the candidate 0.50 m out. A true pick point
+    0.60 m out and 12 mm off the ray is a shoot the survey's depth placed 100 mm nearer; one 50 mm off the ray is
+    no match (the nearest true point's distance is given); one behind the camera never matches; a cut shoot
+    within 30 mm of the survey point is a second placement of it."""
+    o, p = np.zeros(3), np.array([0.5, 0.0, 0.0])
+    none = np.zeros((0, 3))
+    near_ray = np.array([[0.6, 0.012, 0.0]])
+    assert no_shoot_note(p, o, near_ray, none, 0.03) == (
+        "not a shoot where the survey placed it (a true pick point 12 mm from its survey ray, 100 mm farther than "
+        "the survey's depth)")
+    assert no_shoot_note(p, o, np.array([[0.45, 0.0, 0.02]]), none, 0.03).endswith(
+        "(a true pick point 20 mm from its survey ray, 50 mm nearer than the survey's depth)")
+    off = np.array([[0.5, 0.05, 0.0]])
+    assert no_shoot_note(p, o, off, none, 0.03) == "not a shoot (no true pick point within 50 mm)"
+    assert no_shoot_note(p, None, near_ray, none, 0.03) == "not a shoot (no true pick point within 101 mm)"
+    behind = np.array([[-0.6, 0.0, 0.0]])
+    assert no_shoot_note(p, o, behind, none, 0.03) == "not a shoot (no true pick point within 1100 mm)"
+    assert no_shoot_note(p, o, off, np.array([[0.51, 0.0, 0.0]]), 0.03) == "its shoot was cut before"
+
+
+def test_a_true_shoot_localized_far_off_is_scored_as_that_shoot(monkeypatch):
+    """Scoring (since session 27): the first target's fused keypoints moved 0.2 m away from every shoot (a depth on
+    the background, say) leave the re-acquisition gate; the target is the shoot whose survey point the robot went
+    for, lost to localization with its pick error, not "not a shoot" (a false detection) as before."""
+    first = _episode_with_a_shoot_out_of_reach(monkeypatch, None, False).targets[0]
+    localize = Episode._localize
+    calls = []
+
+    def shifted(self, *args, **kw):
+        loc = localize(self, *args, **kw)
+        calls.append(1)
+        if len(calls) == 1:  # and without the oracle's shoot id on the re-detection, as ECS-Tea's has none
+            loc = dataclasses.replace(loc, keypoints_world=loc.keypoints_world + np.array([0.2, 0.0, 0.0]),
+                                      detection=dataclasses.replace(loc.detection, shoot_id=None))
+        return loc
+
+    monkeypatch.setattr(Episode, "_localize", shifted)
+    cfg = EpisodeConfig(scene=SceneConfig.from_toml(CI).with_seed(0), detector="oracle", targets=1)
+    lost = Episode(cfg).run().targets[0]
+    assert lost.shoot_id == first.shoot_id and not lost.cut_attempted
+    assert lost.note == "gate miss: the fused pick point left the re-acquisition gate"
+    assert lost.pick_error_mm == pytest.approx(200.0, abs=10.0)
