@@ -7,6 +7,12 @@ import math
 import numpy as np
 
 
+def azimuth_unit(azimuth_deg: float) -> np.ndarray:
+    """Horizontal unit vector at an azimuth about +z, from +x (deg)."""
+    th = math.radians(azimuth_deg)
+    return np.array([math.cos(th), math.sin(th), 0.0])
+
+
 def axis_rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """(3, 3) rotation by `angle_rad` about the direction `axis` (right hand; Rodrigues' formula)."""
     a = np.asarray(axis, float) / np.linalg.norm(axis)

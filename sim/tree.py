@@ -14,7 +14,7 @@ import numpy as np
 
 from perception.checks import Checked, Number, Seq, integer, non_negative, pair, positive, spec
 from sim.errors import ConfigError
-from sim.rotations import axis_rotation
+from sim.rotations import axis_rotation, azimuth_unit
 
 MAX_STEM_RADIUS_M = 0.005  # a tender "one bud, three leaves" stem is 1-3 mm thick
 
@@ -86,8 +86,7 @@ class RowConfig(Checked):
 
     def direction(self) -> np.ndarray:
         """Unit vector along the row (horizontal)."""
-        th = math.radians(self.direction_deg)
-        return np.array([math.cos(th), math.sin(th), 0.0])
+        return azimuth_unit(self.direction_deg)
 
     def tree_seed(self, tree: TreeConfig, k: int) -> int:
         return int(self.seeds[k]) if self.seeds else tree.seed + k

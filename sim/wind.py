@@ -20,6 +20,7 @@ import numpy as np
 
 from perception.checks import Checked, Number, OneOf, Range, integer, non_negative, positive, spec
 from sim.errors import ConfigError
+from sim.rotations import azimuth_unit
 
 # Beyond a strong gale the quadratic leaf drag with fixed coefficients (and an intact canopy) is no model.
 MAX_WIND_MPS = 25.0
@@ -60,8 +61,7 @@ class WindConfig(Checked):
 
     def direction(self) -> np.ndarray:
         """Unit vector (horizontal) the mean wind blows towards."""
-        th = math.radians(self.direction_deg)
-        return np.array([math.cos(th), math.sin(th), 0.0])
+        return azimuth_unit(self.direction_deg)
 
 
 def gust_psd(f_hz: np.ndarray, spectrum: str, sigma: float, U: float, L: float) -> np.ndarray:
