@@ -697,8 +697,8 @@ class Episode:
         pick = loc.keypoints_world[PICK_INDEX]
 
         def stop(note: str) -> TargetResult:
-            # a candidate no true shoot is near (survey point, else fused point) was a false detection, or a second
-            # survey placement of a shoot already cut
+            # a candidate no true shoot is near (neither its fused nor its survey point) was a false detection, or a
+            # second survey placement of a shoot already cut
             res.note = note if gi is not None else f"{note}; {self._no_shoot_note(cand)}"
             res.cycle_time_s = sc.time - t_start
             self.controller.ignore_geoms[:] = False

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harvest.episode_config import EpisodeConfig
+from harvest.survey import gate_offset_m
 
 
 @dataclass
@@ -123,14 +124,13 @@ def no_shoot_note(survey_pick_m: np.ndarray, view_origin_m: np.ndarray | None, l
     if view_origin_m is not None:
         o = np.asarray(view_origin_m, float)
         u = (p - o) / np.linalg.norm(p - o)
-        v = np.asarray(live_picks_m, float) - o
-        along = v @ u  # (S,) each true pick point's depth along the ray
-        perp = np.linalg.norm(v - along[:, None] * u, axis=1)
-        i = int(np.argmin(np.where(along > 0, perp, np.inf)))
-        if along[i] > 0 and perp[i] < match_m:
-            dz = (along[i] - float(np.linalg.norm(p - o))) * 1000
-            return (f"not a shoot where the survey placed it (a true pick point {perp[i] * 1000:.0f} mm from its "
-                    f"survey ray, {abs(dz):.0f} mm {'farther' if dz > 0 else 'nearer'} than the survey's depth)")
+        ahead = [q for q in np.asarray(live_picks_m, float) if (q - o) @ u > 0]  # in front of the survey camera
+        if ahead:
+            off, q = min(((gate_offset_m(p, q, survey_origin_m=o), q) for q in ahead), key=lambda x: x[0])
+            if off < match_m:
+                dz = float((q - o) @ u - np.linalg.norm(p - o)) * 1000
+                return (f"not a shoot where the survey placed it (a true pick point {off * 1000:.0f} mm from its "
+                        f"survey ray, {abs(dz):.0f} mm {'farther' if dz > 0 else 'nearer'} than the survey's depth)")
     return f"not a shoot (no true pick point within {np.linalg.norm(live_picks_m - p, axis=1).min() * 1000:.0f} mm)"
 
 
