@@ -15,10 +15,10 @@ torch.set_num_threads(1)
 WEIGHTS = Path(__file__).resolve().parent.parent / "assets" / "weights"
 ECS, BASE = WEIGHTS / "ecs-tea.pt", WEIGHTS / "yolo11n-pose.pt"
 # The issue asks for mAP@0.5(K) >= 0.85 on a freshly rendered set. The shipped weights come from CPU
-# recipes (docs/model-card.md): ECS-Tea 64 epochs of the issue-15 recipe then 36 warm-started epochs on general +
-# close-range data, 0.776 on the 150-image test set, the baseline 60 epochs of the previous one, 0.694 (0.748 /
-# 0.682 for ECS-Tea / baseline on the 16 images rendered here, at commit f584f1f), so that check is an expected
-# failure until weights from a longer (GPU) run ship; the
+# recipes (docs/model-card.md): ECS-Tea 64 epochs of the issue-15 recipe, 36 warm-started epochs on general +
+# close-range data, then 40 more on fresh renders (session 28), 0.799 on the 150-image test set, the baseline 60
+# epochs of the previous recipe, 0.694 (0.682 on the 16 images rendered here, at commit f584f1f), so that check is
+# an expected failure until weights from a longer (GPU) run ship; the
 # floor below guards against regressions.
 REQUIRED_MAP50_K = 0.85
 FLOOR_MAP50_K = 0.5
@@ -94,7 +94,7 @@ def test_shipped_weights_beat_the_floor_on_fresh_renders(fresh_reports: dict) ->
     assert fresh_reports["yolo11n-pose"]["mAP50(K)"] >= FLOOR_MAP50_K
 
 
-@pytest.mark.xfail(reason="shipped CPU-recipe weights reach mAP@0.5(K) ~0.78 (docs/model-card.md), not 0.85",
+@pytest.mark.xfail(reason="shipped CPU-recipe weights reach mAP@0.5(K) ~0.80 (docs/model-card.md), not 0.85",
                    strict=False)
 def test_shipped_ecs_tea_reaches_the_issue_target(fresh_reports: dict) -> None:
     assert fresh_reports["ecs-tea"]["mAP50(K)"] >= REQUIRED_MAP50_K, fresh_reports["ecs-tea"]["mAP50(K)"]
